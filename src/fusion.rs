@@ -1,0 +1,1 @@
+//! Fusion rules and the increment ledger (placeholder while the families land).

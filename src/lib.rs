@@ -1,0 +1,24 @@
+//! fedaif: federated active inference with anticipated evidence (FedAIF-AE).
+//!
+//! Robots that share a conjugate belief make the same mistake twice: fusing local
+//! posteriors counts the common prior once per robot, and planning under one shared
+//! belief sends every robot after the same unknown. Both are fixed by one additive
+//! message in the coordinates of the shared natural parameter: *realized* evidence
+//! increments are added at fusion ([`fusion`], Prop. 1), and committed robots broadcast
+//! the *anticipated* increment of their plan so that later robots plan by their
+//! conditional information gain (Definition 4, Theorem 1).
+//!
+//! Modules:
+//! - [`family`]: the [`family::ConjugateFamily`] trait and its three families
+//!   ([`family::Dirichlet`], [`family::Gaussian`], [`family::Finite`]).
+//! - [`fusion`]: naive, exact and covariance-intersection fusion, and the idempotent
+//!   increment [`fusion::Ledger`].
+//! - [`wire`]: the fixed-layout sparse increment blocks exchanged between robots.
+#![warn(missing_docs)]
+
+#[cfg(not(target_endian = "little"))]
+compile_error!("fedaif's wire format is little-endian and is read in place; big-endian hosts are not supported");
+
+pub mod family;
+pub mod fusion;
+pub mod wire;

@@ -1,0 +1,2 @@
+//! The `fedaif` command line.
+fn main() {}

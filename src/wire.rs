@@ -1,0 +1,1 @@
+//! Fixed-layout increment blocks. STUB: replaced by the implementation.
