@@ -14,11 +14,22 @@
 //! - [`fusion`]: naive, exact and covariance-intersection fusion, and the idempotent
 //!   increment [`fusion::Ledger`].
 //! - [`wire`]: the fixed-layout sparse increment blocks exchanged between robots.
+//! - [`plan`]: naive planning, sequential commitment with anticipated messages, and
+//!   centralized joint enumeration, generic over the family.
+//! - [`rng`]: seeded portable random streams keyed by (seed, trial, robot, round, purpose).
+//! - [`testbed`]: the paper's testbeds, each split into a world and a robot model.
+//! - [`experiment`]: paired experiments (arms, runner, statistics, reports).
+//! - [`demo`]: the `fedaif demo` walk-through.
 #![warn(missing_docs)]
 
 #[cfg(not(target_endian = "little"))]
 compile_error!("fedaif's wire format is little-endian and is read in place; big-endian hosts are not supported");
 
+pub mod demo;
+pub mod experiment;
 pub mod family;
 pub mod fusion;
+pub mod plan;
+pub mod rng;
+pub mod testbed;
 pub mod wire;

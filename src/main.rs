@@ -1,2 +1,191 @@
-//! The `fedaif` command line.
-fn main() {}
+//! The `fedaif` command line: paired experiments and demonstrations.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand};
+
+use fedaif::experiment::report::{comparisons, paired, summarize, table, write_outputs};
+use fedaif::experiment::{Arm, Channel, STANDARD_ARMS, run_paired};
+use fedaif::testbed::rocksample::RsConfig;
+
+/// fedaif: federated active inference with anticipated evidence.
+#[derive(Parser, Debug)]
+#[command(version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run a paired experiment of the paper and print its table.
+    Experiment {
+        #[command(subcommand)]
+        testbed: Testbed,
+    },
+    /// A short demonstration of exact fusion and coordinated planning.
+    Demo,
+}
+
+#[derive(Subcommand, Debug)]
+enum Testbed {
+    /// Cooperative RockSample (paper, Sec. 8.1, Table 1).
+    Rocksample(RockSampleArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct RockSampleArgs {
+    /// Map as GRIDxROCKS: 7x8 or 11x11 (any size ≥ 2 with rocks ≤ cells works).
+    #[arg(long, default_value = "7x8")]
+    map: String,
+    /// Number of rovers.
+    #[arg(long, default_value_t = 3)]
+    robots: usize,
+    /// Number of paired trials.
+    #[arg(long, default_value_t = 1000)]
+    trials: u64,
+    /// Arms to run, comma-separated (default: the eight of Table 1). Names: Local,
+    /// Oracle, and FUSION-PLAN with FUSION in NF, CF, CI and PLAN in NP, CP-mean, CP-exact.
+    #[arg(long, value_delimiter = ',')]
+    arms: Option<Vec<String>>,
+    /// Common prior log-odds that a rock is good (0 is p = 0.5; the paper's
+    /// misspecified prior is -1.5).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    prior_logodds: f64,
+    /// Switch one channel off in the coordinated arms.
+    #[arg(long, value_enum)]
+    ablate: Option<Channel>,
+    /// Master seed; every trial's streams derive from it.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Worker threads (default: all cores). The numbers do not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Write trials.csv and summary.json into this directory.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn parse_map(map: &str) -> anyhow::Result<(i32, usize)> {
+    let (g, r) = map
+        .split_once(['x', 'X'])
+        .with_context(|| format!("--map {map:?}: expected GRIDxROCKS, e.g. 7x8"))?;
+    let g: i32 = g
+        .parse()
+        .with_context(|| format!("--map {map:?}: grid size {g:?} is not a number"))?;
+    let r: usize = r
+        .parse()
+        .with_context(|| format!("--map {map:?}: rock count {r:?} is not a number"))?;
+    if g < 2 || r == 0 || r > (g * g) as usize {
+        bail!(
+            "--map {map:?}: need a grid of at least 2 and between 1 and {} rocks",
+            g.max(0) * g.max(0)
+        );
+    }
+    Ok((g, r))
+}
+
+fn rocksample(args: RockSampleArgs) -> anyhow::Result<()> {
+    let (size, rocks) = parse_map(&args.map)?;
+    if args.robots == 0 || args.robots > u16::MAX as usize {
+        bail!("--robots {}: need between 1 and {}", args.robots, u16::MAX);
+    }
+    if !args.prior_logodds.is_finite() {
+        bail!("--prior-logodds {}: must be finite", args.prior_logodds);
+    }
+    let mut cfg = RsConfig::new(size, rocks, args.robots);
+    cfg.prior_logodds = args.prior_logodds;
+    let names: Vec<String> = args
+        .arms
+        .unwrap_or_else(|| STANDARD_ARMS.iter().map(|s| s.to_string()).collect());
+    let arms: Vec<Arm> = names
+        .iter()
+        .map(|n| Arm::parse(n.trim(), args.ablate))
+        .collect::<Result<_, _>>()?;
+    if let Some(t) = args.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t.max(1))
+            .build_global()
+            .context("setting up the thread pool")?;
+    }
+    let started = std::time::Instant::now();
+    let results = run_paired(args.trials, &arms, !args.quiet, |trial, arm| {
+        fedaif::experiment::rocksample::run_trial(&cfg, args.seed, trial, arm)
+    });
+    let elapsed = started.elapsed();
+    let summaries: Vec<_> = results.iter().map(|(a, t)| summarize(a, t)).collect();
+    let get = |name: &str| {
+        results
+            .iter()
+            .find(|(a, _)| a == name)
+            .map(|(a, t)| (a.as_str(), t.as_slice()))
+    };
+    let mut pairs = Vec::new();
+    for (a, b) in [
+        ("NF-NP", "CF-NP"),
+        ("CF-NP", "CF-CP-exact"),
+        ("CF-NP", "CF-CP-mean"),
+        ("CF-CP-mean", "CF-CP-exact"),
+        ("NF-NP", "NF-CP-exact"),
+        ("NF-CP-exact", "CF-CP-exact"),
+    ] {
+        if let (Some(x), Some(y)) = (get(a), get(b)) {
+            pairs.push(paired("reward", x, y, |t| t.reward));
+            pairs.push(paired("co-sense", x, y, |t| t.co_sense));
+        }
+    }
+    println!(
+        "RS({size},{rocks}), n = {}, {} paired trials, seed {}, prior log-odds {}{}",
+        args.robots,
+        args.trials,
+        args.seed,
+        args.prior_logodds,
+        args.ablate.map(|c| format!(", {c:?} channel off")).unwrap_or_default()
+    );
+    print!("{}", table(&summaries));
+    if !pairs.is_empty() {
+        println!("\npaired differences (treatment − baseline):");
+        print!("{}", comparisons(&pairs));
+    }
+    println!(
+        "\n{:.1} s wall clock on {} threads",
+        elapsed.as_secs_f64(),
+        rayon::current_num_threads()
+    );
+    if let Some(dir) = args.out {
+        let config = serde_json::json!({
+            "testbed": "rocksample", "map": args.map, "config": cfg, "trials": args.trials,
+            "seed": args.seed, "ablate": args.ablate.map(|c| format!("{c:?}")), "arms": arms,
+        });
+        write_outputs(&dir, &config, &results, &summaries, &pairs)
+            .with_context(|| format!("writing results to {}", dir.display()))?;
+        eprintln!("wrote {}/trials.csv and summary.json", dir.display());
+    }
+    Ok(())
+}
+
+fn run() -> anyhow::Result<ExitCode> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Experiment {
+            testbed: Testbed::Rocksample(args),
+        } => rocksample(args)?,
+        Command::Demo => fedaif::demo::run(&mut std::io::stdout())?,
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("fedaif: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -16,9 +16,9 @@ pub mod dirichlet;
 pub mod finite;
 pub mod gaussian;
 
-pub use dirichlet::{Dirichlet, DirichletPlan};
-pub use finite::{Finite, FinitePlan, Reading};
-pub use gaussian::{Gaussian, GaussianPlan};
+pub use dirichlet::{Dirichlet, DirichletError, DirichletPlan};
+pub use finite::{Finite, FiniteError, FinitePlan, MAX_ACCURACY, Reading, SupportPoint};
+pub use gaussian::{DetForm, Gaussian, GaussianError, GaussianPlan, GaussianPosterior};
 
 use thiserror::Error;
 
@@ -233,7 +233,10 @@ impl SparseVec {
                 return Err(FamilyError::IndexOutOfRange { index: i as u32, dim });
             }
             if !v.is_finite() {
-                return Err(FamilyError::NonFinite { index: i as u32, value: v });
+                return Err(FamilyError::NonFinite {
+                    index: i as u32,
+                    value: v,
+                });
             }
         }
         Ok(())

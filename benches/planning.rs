@@ -1,0 +1,157 @@
+//! Planning time per round (sequential commitment, Algorithm 1 step 1) for each family
+//! at the paper's sizes: RockSample RS(7,8) with n = 3 (finite class, exact finite sum
+//! and mean increment), a foraging-sized Dirichlet instance with n = 2..6, and a
+//! monitoring-sized Gaussian instance (m = 144 RBF features, 64 candidate waypoints,
+//! samples every 0.15 of travel) with n = 3. The paper reports 0.85 ms, 0.07-0.78 ms and
+//! 13.7 ms per round.
+//!
+//! Run: `cargo bench --bench planning`; CI runs it once with `-- --test`.
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+
+use fedaif::family::{ConjugateFamily, Dirichlet, DirichletPlan, Finite, Gaussian, GaussianPlan};
+use fedaif::plan::{Candidate, EpistemicMode, PlanConfig, Rollouts, sequential_commitment};
+use fedaif::rng::{ANY_ROBOT, Purpose, stream};
+use fedaif::testbed::rocksample::{Layout, RoverModel, RsConfig};
+use rand::Rng;
+
+fn cfg(epistemic: EpistemicMode, pragmatic: bool) -> PlanConfig {
+    PlanConfig {
+        epistemic,
+        pragmatic,
+        epistemic_weight: 1.0,
+    }
+}
+
+fn rocksample(c: &mut Criterion) {
+    let rs = RsConfig::new(7, 8, 3);
+    let layout = Layout::draw(&rs, 1, 0);
+    let fam = Finite::binary(rs.rocks).unwrap();
+    let eta = fam.prior_uniform();
+    let rho = vec![1.0; rs.rocks];
+    let models: Vec<RoverModel> = layout
+        .starts
+        .iter()
+        .map(|&pos| RoverModel {
+            cfg: &rs,
+            rocks: &layout.rocks,
+            pos,
+            t0: 0,
+            known: None,
+        })
+        .collect();
+    let dyn_models: Vec<&dyn Rollouts<_>> = models.iter().map(|m| m as &dyn Rollouts<_>).collect();
+    let mut g = c.benchmark_group("plan_round/rocksample_7x8_n3");
+    for (name, mode) in [("cp_exact", EpistemicMode::Exact), ("cp_mean", EpistemicMode::Mean)] {
+        let pc = cfg(mode, true);
+        g.bench_function(name, |b| {
+            b.iter(|| sequential_commitment(&fam, black_box(&eta), &rho, &dyn_models, &[2, 0, 1], 0, &pc))
+        });
+    }
+    g.finish();
+}
+
+struct Sites {
+    contexts: usize,
+}
+
+impl Rollouts<DirichletPlan> for Sites {
+    fn candidates(&self, eta: &[f64], _resources: &[f64]) -> Vec<Candidate<DirichletPlan>> {
+        // One harvest at any site (value: predicted yield), or idle.
+        let mut out: Vec<Candidate<DirichletPlan>> = (0..self.contexts)
+            .map(|j| {
+                let col = &eta[3 * j..3 * j + 3];
+                let n: f64 = col.iter().sum();
+                let value = 5.0 * (col[1] + 2.0 * col[2]) / n;
+                Candidate::new(j, value, DirichletPlan { visits: vec![(j, 1)] })
+            })
+            .collect();
+        out.push(Candidate::new(self.contexts, 0.0, DirichletPlan::default()));
+        out
+    }
+}
+
+fn foraging(c: &mut Criterion) {
+    let mut g = c.benchmark_group("plan_round/dirichlet_foraging");
+    for n in [2usize, 3, 4, 6] {
+        let contexts = n + 1;
+        let fam = Dirichlet::uniform(contexts, 3).unwrap();
+        let eta = fam.prior(1.0);
+        let sites = Sites { contexts };
+        let models: Vec<&dyn Rollouts<DirichletPlan>> = (0..n).map(|_| &sites as &dyn Rollouts<_>).collect();
+        let order: Vec<usize> = (0..n).collect();
+        let pc = cfg(EpistemicMode::Mean, false);
+        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| sequential_commitment(&fam, black_box(&eta), &[], &models, &order, 0, &pc))
+        });
+    }
+    g.finish();
+}
+
+/// RBF features on a 12×12 grid of centers, lengthscale 0.12.
+fn rbf(x: (f64, f64)) -> Vec<f64> {
+    let mut phi = Vec::with_capacity(144);
+    for i in 0..12 {
+        for j in 0..12 {
+            let c = ((i as f64 + 0.5) / 12.0, (j as f64 + 0.5) / 12.0);
+            let d2 = (x.0 - c.0).powi(2) + (x.1 - c.1).powi(2);
+            phi.push((-d2 / (2.0 * 0.12f64.powi(2))).exp());
+        }
+    }
+    phi
+}
+
+struct Waypoints {
+    pos: (f64, f64),
+}
+
+impl Rollouts<GaussianPlan> for Waypoints {
+    fn candidates(&self, _eta: &[f64], _resources: &[f64]) -> Vec<Candidate<GaussianPlan>> {
+        let mut out = Vec::with_capacity(64);
+        for i in 0..8 {
+            for j in 0..8 {
+                let w = ((i as f64 + 0.5) / 8.0, (j as f64 + 0.5) / 8.0);
+                let len = ((w.0 - self.pos.0).powi(2) + (w.1 - self.pos.1).powi(2)).sqrt();
+                let k = ((len / 0.15).floor() as usize).max(1);
+                let features = (1..=k)
+                    .map(|s| {
+                        let f = s as f64 / k as f64;
+                        rbf((self.pos.0 + f * (w.0 - self.pos.0), self.pos.1 + f * (w.1 - self.pos.1)))
+                    })
+                    .collect();
+                out.push(Candidate::new(8 * i + j, -len, GaussianPlan { features }));
+            }
+        }
+        out
+    }
+}
+
+fn monitoring(c: &mut Criterion) {
+    let fam = Gaussian::new(144, 0.1).unwrap();
+    let mut eta = fam.prior_isotropic(1.0);
+    let mut rng = stream(1, 0, ANY_ROBOT, 0, Purpose::Instance);
+    // Some earlier samples, so the precision is not diagonal.
+    let rows: Vec<(Vec<f64>, f64)> = (0..30)
+        .map(|_| (rbf((rng.random(), rng.random())), rng.random_range(-1.0..1.0)))
+        .collect();
+    let refs: Vec<(&[f64], f64)> = rows.iter().map(|(p, y)| (p.as_slice(), *y)).collect();
+    fam.increment(&refs).add_to(&mut eta, 1.0);
+    assert!(fam.is_proper(&eta));
+    let robots = [
+        Waypoints { pos: (0.1, 0.1) },
+        Waypoints { pos: (0.5, 0.9) },
+        Waypoints { pos: (0.9, 0.3) },
+    ];
+    let models: Vec<&dyn Rollouts<GaussianPlan>> = robots.iter().map(|r| r as &dyn Rollouts<_>).collect();
+    let pc = cfg(EpistemicMode::Exact, false);
+    let mut g = c.benchmark_group("plan_round/gaussian_monitoring_m144_n3");
+    g.sample_size(10);
+    g.bench_function("cp", |b| {
+        b.iter(|| sequential_commitment(&fam, black_box(&eta), &[], &models, &[0, 1, 2], 0, &pc))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, rocksample, foraging, monitoring);
+criterion_main!(benches);

@@ -1,0 +1,189 @@
+//! Summaries of paired experiments: the per-arm table in the layout of the paper's
+//! Table 1, paired comparisons with Wilcoxon p-values, per-trial CSV and a JSON summary.
+
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::Path;
+
+use super::TrialMetrics;
+use super::stats::{MeanCi, Wilcoxon, mean_ci, wilcoxon_signed_rank};
+
+/// The per-arm summary.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ArmSummary {
+    /// Arm label.
+    pub arm: String,
+    /// Discounted team reward.
+    pub reward: MeanCi,
+    /// Co-sense count per trial.
+    pub co_sense: MeanCi,
+    /// Mean KL of the robots' beliefs from the centralized posterior.
+    pub kl: MeanCi,
+    /// Largest fusion exactness error over all trials.
+    pub fusion_error_max: f64,
+    /// Belief accuracy at the end of the episode.
+    pub belief_accuracy: MeanCi,
+    /// Planning time per round (µs).
+    pub plan_us: MeanCi,
+    /// Payload bytes per anticipated message (mean over trials with messages).
+    pub anticipated_payload: f64,
+    /// On-wire bytes per anticipated message.
+    pub anticipated_wire: f64,
+    /// Payload bytes per realized message.
+    pub realized_payload: f64,
+    /// On-wire bytes per realized message.
+    pub realized_wire: f64,
+}
+
+/// A paired comparison `b − a` of one metric.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Paired {
+    /// Metric name.
+    pub metric: String,
+    /// Baseline arm.
+    pub a: String,
+    /// Treatment arm.
+    pub b: String,
+    /// Mean ± CI of the paired differences `b − a`.
+    pub difference: MeanCi,
+    /// Wilcoxon signed-rank test of the differences.
+    pub test: Wilcoxon,
+}
+
+fn column(trials: &[TrialMetrics], f: impl Fn(&TrialMetrics) -> f64) -> Vec<f64> {
+    trials.iter().map(f).collect()
+}
+
+fn weighted(trials: &[TrialMetrics], count: impl Fn(&TrialMetrics) -> f64, per: impl Fn(&TrialMetrics) -> f64) -> f64 {
+    let total: f64 = trials.iter().map(&count).sum();
+    if total == 0.0 {
+        return 0.0;
+    }
+    trials.iter().map(|t| count(t) * per(t)).sum::<f64>() / total
+}
+
+/// Summarize one arm's trials.
+pub fn summarize(arm: &str, trials: &[TrialMetrics]) -> ArmSummary {
+    ArmSummary {
+        arm: arm.to_string(),
+        reward: mean_ci(&column(trials, |t| t.reward)),
+        co_sense: mean_ci(&column(trials, |t| t.co_sense)),
+        kl: mean_ci(&column(trials, |t| t.kl)),
+        fusion_error_max: trials.iter().map(|t| t.fusion_error).fold(0.0, f64::max),
+        belief_accuracy: mean_ci(&column(trials, |t| t.belief_accuracy)),
+        plan_us: mean_ci(&column(trials, |t| t.plan_us)),
+        anticipated_payload: weighted(trials, |t| t.anticipated_msgs, |t| t.anticipated_payload),
+        anticipated_wire: weighted(trials, |t| t.anticipated_msgs, |t| t.anticipated_wire),
+        realized_payload: weighted(trials, |t| t.realized_msgs, |t| t.realized_payload),
+        realized_wire: weighted(trials, |t| t.realized_msgs, |t| t.realized_wire),
+    }
+}
+
+/// Paired comparison of `metric` between arms `a` and `b` (trials matched by index).
+pub fn paired(
+    metric: &str,
+    a: (&str, &[TrialMetrics]),
+    b: (&str, &[TrialMetrics]),
+    f: impl Fn(&TrialMetrics) -> f64,
+) -> Paired {
+    let d: Vec<f64> = a.1.iter().zip(b.1).map(|(x, y)| f(y) - f(x)).collect();
+    Paired {
+        metric: metric.to_string(),
+        a: a.0.to_string(),
+        b: b.0.to_string(),
+        difference: mean_ci(&d),
+        test: wilcoxon_signed_rank(&d),
+    }
+}
+
+fn fmt_exp(x: f64) -> String {
+    if x == 0.0 { "0".into() } else { format!("{x:.0e}") }
+}
+
+/// The table in the layout of Table 1 (reward ± CI, co-sense, KL, exactness error),
+/// followed by message sizes and planning time.
+pub fn table(summaries: &[ArmSummary]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:<13} {:>15} {:>9} {:>8} {:>10} {:>8} {:>9} {:>13} {:>13}",
+        "arm", "reward", "co-sense", "KL", "exact.err", "acc", "plan µs", "antic. B/wire", "real. B/wire"
+    );
+    for a in summaries {
+        let _ = writeln!(
+            s,
+            "{:<13} {:>7.2} ± {:<5.2} {:>9.2} {:>8.3} {:>10} {:>8.3} {:>9.1} {:>6.1}/{:<6.1} {:>6.1}/{:<6.1}",
+            a.arm,
+            a.reward.mean,
+            a.reward.half_width,
+            a.co_sense.mean,
+            a.kl.mean,
+            fmt_exp(a.fusion_error_max),
+            a.belief_accuracy.mean,
+            a.plan_us.mean,
+            a.anticipated_payload,
+            a.anticipated_wire,
+            a.realized_payload,
+            a.realized_wire,
+        );
+    }
+    s
+}
+
+/// The paired comparisons as text.
+pub fn comparisons(pairs: &[Paired]) -> String {
+    let mut s = String::new();
+    for p in pairs {
+        let _ = writeln!(
+            s,
+            "{:<9} {:>12} − {:<12} {:>+8.2} ± {:<5.2} Wilcoxon p = {:.2e} (n = {})",
+            p.metric, p.b, p.a, p.difference.mean, p.difference.half_width, p.test.p_value, p.test.n
+        );
+    }
+    s
+}
+
+/// Write `trials.csv` (one row per arm and trial) and `summary.json` into `dir`.
+pub fn write_outputs(
+    dir: &Path,
+    config: &serde_json::Value,
+    arms: &[(String, Vec<TrialMetrics>)],
+    summaries: &[ArmSummary],
+    pairs: &[Paired],
+) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let mut csv = std::io::BufWriter::new(std::fs::File::create(dir.join("trials.csv"))?);
+    writeln!(
+        csv,
+        "arm,trial,reward,co_sense,kl,fusion_error,belief_accuracy,plan_us,anticipated_msgs,anticipated_payload,anticipated_wire,realized_msgs,realized_payload,realized_wire"
+    )?;
+    for (arm, trials) in arms {
+        for t in trials {
+            writeln!(
+                csv,
+                "{arm},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                t.trial,
+                t.reward,
+                t.co_sense,
+                t.kl,
+                t.fusion_error,
+                t.belief_accuracy,
+                t.plan_us,
+                t.anticipated_msgs,
+                t.anticipated_payload,
+                t.anticipated_wire,
+                t.realized_msgs,
+                t.realized_payload,
+                t.realized_wire
+            )?;
+        }
+    }
+    csv.flush()?;
+    let json = serde_json::json!({
+        "config": config,
+        "arms": summaries,
+        "paired": pairs,
+    });
+    std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&json)? + "\n")?;
+    Ok(())
+}

@@ -1,0 +1,133 @@
+//! The epistemic channel of each family: what a committed robot sends and how a
+//! receiver turns it into its conditional gain (Definition 4, Theorem 1, Sec. 6).
+
+use super::EpistemicMode;
+use crate::family::{ConjugateFamily, Dirichlet, Finite, Gaussian, SparseVec};
+
+/// The epistemic part of an anticipated message.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Epistemic<P> {
+    /// A mean increment in natural-parameter coordinates, eq. (anticipated).
+    Mean(SparseVec),
+    /// The plan itself in the family's compact coordinates: planned visit counts per
+    /// context (Dirichlet) or the number and accuracy of planned readings per unknown
+    /// (finite classes, for the exact finite sum).
+    Plan(P),
+}
+
+/// A family that can coordinate plans through anticipated messages.
+pub trait Coordinated: ConjugateFamily {
+    /// What a robot that committed to `plan` under shared belief `eta_g` sends on the
+    /// epistemic channel in `mode` (never called with [`EpistemicMode::Off`]).
+    fn epistemic_message(&self, eta_g: &[f64], plan: &Self::Plan, mode: EpistemicMode) -> Epistemic<Self::Plan>;
+
+    /// The anticipated increment a receiver rebuilds from a message.
+    fn anticipated_increment(&self, eta_g: &[f64], msg: &Epistemic<Self::Plan>) -> SparseVec {
+        match msg {
+            Epistemic::Mean(s) => s.clone(),
+            Epistemic::Plan(p) => self.mean_increment(eta_g, p),
+        }
+    }
+
+    /// The conditional gain of `plan` given the received messages, where
+    /// `eta_tilde = eta_g + Σ anticipated increments` (eq. (counterfactual)). The default
+    /// evaluates the gain at `eta_tilde`, which Theorem 1(a),(b) makes exact.
+    fn coordinated_gain(
+        &self,
+        eta_g: &[f64],
+        eta_tilde: &[f64],
+        plan: &Self::Plan,
+        received: &[&Epistemic<Self::Plan>],
+        mode: EpistemicMode,
+    ) -> f64 {
+        let _ = (eta_g, received, mode);
+        self.gain(eta_tilde, plan)
+    }
+
+    /// [`Self::coordinated_gain`] of many candidate plans under one anticipated belief;
+    /// with `received` empty, the unconditional gains at `eta_tilde`. A family overrides
+    /// it to share work across candidates (the Gaussian factors `Λ̃` once).
+    fn coordinated_gains(
+        &self,
+        eta_g: &[f64],
+        eta_tilde: &[f64],
+        plans: &[&Self::Plan],
+        received: &[&Epistemic<Self::Plan>],
+        mode: EpistemicMode,
+    ) -> Vec<f64> {
+        plans
+            .iter()
+            .map(|p| {
+                if received.is_empty() {
+                    self.gain(eta_tilde, p)
+                } else {
+                    self.coordinated_gain(eta_g, eta_tilde, p, received, mode)
+                }
+            })
+            .collect()
+    }
+}
+
+impl Coordinated for Gaussian {
+    /// The mean increment `(Σ φ φᵀμ, Σ φ φᵀ)/σ²`, exact for fixed sampling locations.
+    fn epistemic_message(&self, eta_g: &[f64], plan: &Self::Plan, _mode: EpistemicMode) -> Epistemic<Self::Plan> {
+        Epistemic::Mean(self.mean_increment(eta_g, plan))
+    }
+
+    /// Factor the anticipated precision once, then evaluate every candidate against it.
+    fn coordinated_gains(
+        &self,
+        _eta_g: &[f64],
+        eta_tilde: &[f64],
+        plans: &[&Self::Plan],
+        _received: &[&Epistemic<Self::Plan>],
+        _mode: EpistemicMode,
+    ) -> Vec<f64> {
+        match self.prepare(eta_tilde) {
+            Some(post) => plans.iter().map(|p| post.gain(p)).collect(),
+            None => vec![f64::NAN; plans.len()],
+        }
+    }
+}
+
+impl Coordinated for Dirichlet {
+    /// The planned visit counts; the receiver rebuilds `n_j a_j / N_j` (Sec. 6).
+    fn epistemic_message(&self, _eta_g: &[f64], plan: &Self::Plan, _mode: EpistemicMode) -> Epistemic<Self::Plan> {
+        Epistemic::Plan(plan.clone())
+    }
+}
+
+impl Coordinated for Finite {
+    /// The mean log-likelihood increment (`Mean`), or the planned readings (`Exact`).
+    fn epistemic_message(&self, eta_g: &[f64], plan: &Self::Plan, mode: EpistemicMode) -> Epistemic<Self::Plan> {
+        match mode {
+            EpistemicMode::Exact => Epistemic::Plan(plan.clone()),
+            _ => Epistemic::Mean(self.mean_increment(eta_g, plan)),
+        }
+    }
+
+    /// `Mean`: the gain at `eta_tilde` (Theorem 1(c) says it can miss the redundancy);
+    /// `Exact`: the finite sum over the support of the reported readings' increment,
+    /// under the shared belief plus any mean increments received.
+    fn coordinated_gain(
+        &self,
+        eta_g: &[f64],
+        eta_tilde: &[f64],
+        plan: &Self::Plan,
+        received: &[&Epistemic<Self::Plan>],
+        mode: EpistemicMode,
+    ) -> f64 {
+        if mode != EpistemicMode::Exact {
+            return self.gain(eta_tilde, plan);
+        }
+        let mut base = eta_g.to_vec();
+        let mut given = Vec::new();
+        for msg in received {
+            match msg {
+                Epistemic::Mean(s) => s.add_to(&mut base, 1.0),
+                Epistemic::Plan(p) => given.push(p.clone()),
+            }
+        }
+        self.conditional_gain(&base, plan, &given)
+    }
+}
