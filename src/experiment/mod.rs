@@ -80,15 +80,7 @@ impl Arm {
         };
         let (fusion, planning, oracle) = match name {
             "Local" => (None, Planning::Naive, false),
-            "Oracle" => (
-                Some(FusionRule::Exact),
-                Planning::Coordinated(PlanConfig {
-                    epistemic: EpistemicMode::Off,
-                    pragmatic: true,
-                    epistemic_weight: 0.0,
-                }),
-                true,
-            ),
+            "Oracle" => (Some(FusionRule::Exact), Planning::Naive, true),
             _ => {
                 let (f, p) = name.split_once('-').ok_or_else(|| UnknownArm(name.into()))?;
                 let fusion = match f {
@@ -114,12 +106,13 @@ impl Arm {
         })
     }
 
-    /// The naive planner's configuration (no channels, unit epistemic weight).
-    pub fn naive_config() -> PlanConfig {
+    /// The naive planner's configuration: no channels; unit epistemic weight, or zero
+    /// for the Oracle, which plans by the pragmatic term alone.
+    pub fn naive_config(&self) -> PlanConfig {
         PlanConfig {
             epistemic: EpistemicMode::Off,
             pragmatic: false,
-            epistemic_weight: 1.0,
+            epistemic_weight: if self.oracle { 0.0 } else { 1.0 },
         }
     }
 }
@@ -133,8 +126,12 @@ pub struct TrialMetrics {
     pub reward: f64,
     /// Co-sense count: (round, target) pairs with readings by two or more robots.
     pub co_sense: f64,
-    /// Mean over synchronizations and robots of `KL(q_robot ‖ q_central)` (nats).
+    /// Mean over synchronizations and robots of `KL(q_central ‖ q_robot)` (nats), the
+    /// divergence of the robot's belief from the centralized posterior; it grows without
+    /// bound when a robot is overconfident where the team's data are not.
     pub kl: f64,
+    /// The same mean of the other direction, `KL(q_robot ‖ q_central)`.
+    pub kl_reverse: f64,
     /// Largest absolute difference between a robot's natural parameter and the
     /// centralized posterior's, over all synchronizations.
     pub fusion_error: f64,

@@ -17,8 +17,10 @@ pub struct ArmSummary {
     pub reward: MeanCi,
     /// Co-sense count per trial.
     pub co_sense: MeanCi,
-    /// Mean KL of the robots' beliefs from the centralized posterior.
+    /// Mean `KL(q_central ‖ q_robot)`.
     pub kl: MeanCi,
+    /// Mean `KL(q_robot ‖ q_central)`.
+    pub kl_reverse: MeanCi,
     /// Largest fusion exactness error over all trials.
     pub fusion_error_max: f64,
     /// Belief accuracy at the end of the episode.
@@ -69,6 +71,7 @@ pub fn summarize(arm: &str, trials: &[TrialMetrics]) -> ArmSummary {
         reward: mean_ci(&column(trials, |t| t.reward)),
         co_sense: mean_ci(&column(trials, |t| t.co_sense)),
         kl: mean_ci(&column(trials, |t| t.kl)),
+        kl_reverse: mean_ci(&column(trials, |t| t.kl_reverse)),
         fusion_error_max: trials.iter().map(|t| t.fusion_error).fold(0.0, f64::max),
         belief_accuracy: mean_ci(&column(trials, |t| t.belief_accuracy)),
         plan_us: mean_ci(&column(trials, |t| t.plan_us)),
@@ -155,17 +158,18 @@ pub fn write_outputs(
     let mut csv = std::io::BufWriter::new(std::fs::File::create(dir.join("trials.csv"))?);
     writeln!(
         csv,
-        "arm,trial,reward,co_sense,kl,fusion_error,belief_accuracy,plan_us,anticipated_msgs,anticipated_payload,anticipated_wire,realized_msgs,realized_payload,realized_wire"
+        "arm,trial,reward,co_sense,kl,kl_reverse,fusion_error,belief_accuracy,plan_us,anticipated_msgs,anticipated_payload,anticipated_wire,realized_msgs,realized_payload,realized_wire"
     )?;
     for (arm, trials) in arms {
         for t in trials {
             writeln!(
                 csv,
-                "{arm},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                "{arm},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 t.trial,
                 t.reward,
                 t.co_sense,
                 t.kl,
+                t.kl_reverse,
                 t.fusion_error,
                 t.belief_accuracy,
                 t.plan_us,

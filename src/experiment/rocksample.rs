@@ -28,9 +28,19 @@ pub fn central_logodds(cfg: &RsConfig, world: &World) -> Vec<f64> {
     eta
 }
 
-fn bernoulli_kl(p: f64, q: f64) -> f64 {
-    let term = |a: f64, b: f64| if a > 0.0 { a * (a / b).ln() } else { 0.0 };
-    term(p, q) + term(1.0 - p, 1.0 - q)
+/// `ln σ(x) = −ln(1 + e^{−x})`, stable for large |x|.
+fn ln_sigmoid(x: f64) -> f64 {
+    if x >= 0.0 {
+        -(-x).exp().ln_1p()
+    } else {
+        x - x.exp().ln_1p()
+    }
+}
+
+/// `KL(Bern(σ(x)) ‖ Bern(σ(y)))` from log-odds, stable when the probabilities saturate.
+fn bernoulli_kl(x: f64, y: f64) -> f64 {
+    let (p, q) = (sigmoid(x), sigmoid(-x));
+    (p * (ln_sigmoid(x) - ln_sigmoid(y)) + q * (ln_sigmoid(-x) - ln_sigmoid(-y))).max(0.0)
 }
 
 fn sigmoid(x: f64) -> f64 {
@@ -81,7 +91,7 @@ pub fn run_trial(cfg: &RsConfig, seed: u64, trial: u64, arm: &Arm) -> TrialMetri
         trial,
         ..Default::default()
     };
-    let (mut kl_sum, mut kl_count) = (0.0, 0usize);
+    let (mut kl_sum, mut kl_rev_sum, mut kl_count) = (0.0, 0.0, 0usize);
     let (mut plan_us, mut plan_rounds) = (0.0, 0usize);
     let (mut ant_payload, mut ant_wire, mut real_payload, mut real_wire) = (0usize, 0usize, 0usize, 0usize);
     let (mut ant_msgs, mut real_msgs) = (0usize, 0usize);
@@ -108,7 +118,7 @@ pub fn run_trial(cfg: &RsConfig, seed: u64, trial: u64, arm: &Arm) -> TrialMetri
         let mut chosen = vec![None; n];
         match arm.planning {
             Planning::Naive => {
-                let cfg_np = Arm::naive_config();
+                let cfg_np = arm.naive_config();
                 for &i in &active {
                     let c = commit(&family, &eta[i], &rho[i], i, round, &models[i], &[], &cfg_np);
                     chosen[i] = Some(c.candidate.policy);
@@ -137,6 +147,7 @@ pub fn run_trial(cfg: &RsConfig, seed: u64, trial: u64, arm: &Arm) -> TrialMetri
             }
         }
         plan_us += started.elapsed().as_secs_f64() * 1e6;
+
         plan_rounds += 1;
 
         // Act for T steps.
@@ -159,6 +170,29 @@ pub fn run_trial(cfg: &RsConfig, seed: u64, trial: u64, arm: &Arm) -> TrialMetri
             for i in 0..n {
                 if world.has_exited(i) {
                     continue;
+                }
+                if scripts[i].is_empty() && cfg.replan_when_done {
+                    // Replan alone under the local belief until the next synchronization.
+                    let local: Vec<f64> = {
+                        let mut e = eta[i].clone();
+                        for &(k, v) in &delta[i] {
+                            e[k as usize] += v;
+                        }
+                        e
+                    };
+                    let mut local_rho = rho[i].clone();
+                    for &r in &consumed_now[i] {
+                        local_rho[r] = 0.0;
+                    }
+                    let model = RoverModel {
+                        cfg,
+                        rocks: &layout.rocks,
+                        pos: world.position(i),
+                        t0: t,
+                        known: arm.oracle.then_some(truth.as_slice()),
+                    };
+                    let c = commit(&family, &local, &local_rho, i, round, &model, &[], &arm.naive_config());
+                    scripts[i] = model.script(c.candidate.policy).actions.into();
                 }
                 let mut action = scripts[i].pop_front().unwrap_or(Action::Idle);
                 if action == Action::Sample {
@@ -231,7 +265,8 @@ pub fn run_trial(cfg: &RsConfig, seed: u64, trial: u64, arm: &Arm) -> TrialMetri
         }
         let central = central_logodds(cfg, &world);
         for &i in &active {
-            kl_sum += logodds_kl(&eta[i], &central);
+            kl_sum += logodds_kl(&central, &eta[i]);
+            kl_rev_sum += logodds_kl(&eta[i], &central);
             kl_count += 1;
             let err = eta[i]
                 .iter()
@@ -242,7 +277,8 @@ pub fn run_trial(cfg: &RsConfig, seed: u64, trial: u64, arm: &Arm) -> TrialMetri
         }
     }
 
-    m.kl = if kl_count > 0 { kl_sum / kl_count as f64 } else { 0.0 };
+    m.kl = kl_sum / kl_count.max(1) as f64;
+    m.kl_reverse = kl_rev_sum / kl_count.max(1) as f64;
     m.belief_accuracy = (0..n)
         .map(|i| {
             eta[i]

@@ -13,9 +13,11 @@
 //! - **Simultaneous samples**: within a step rovers act in id order, so of two rovers
 //!   sampling one rock in the same step the lower id gets its quality's reward and the
 //!   other samples a consumed rock.
-//! - **Consumption**: a sampled rock becomes bad (as in RockSample): sampling it again
-//!   earns −10. Sampling is not a reading: the belief about the rock is not updated by
-//!   it; the rock's consumption is shared as a resource (Remark 2), realized at fusion.
+//! - **Consumption**: a rock can be sampled once. Sampling a rock that is already
+//!   consumed earns nothing (0), and the rover then knows it is consumed (the rover's
+//!   state, including what is under it, is observed). Sampling is not a reading: the
+//!   belief about the rock is not updated by it; consumption is shared as a resource
+//!   (Remark 2), realized at fusion.
 //! - **Exit**: moving east off the grid earns +10; the rover is then inactive (no
 //!   actions, readings, messages, or commitment slot) for the rest of the episode.
 //! - **Policies**: per rock believed unsampled, the shortest path (x first, then y), two
@@ -24,7 +26,11 @@
 //!   the rock is not known to be consumed; after its terminal the rollout continues with
 //!   the exit from the rock, so "rock, then exit" is compared with "exit now". The
 //!   pragmatic value is computed exactly by enumerating the four outcomes of the two
-//!   readings. A rover whose script ends before the next synchronization idles.
+//!   readings.
+//! - **Between synchronizations**: a rover whose script ends before the next
+//!   synchronization replans alone under its local belief (naive planning, no
+//!   messages: the team cannot talk until the synchronization) and goes on; with
+//!   [`RsConfig::replan_when_done`] off it idles instead.
 //! - **Perfect readings**: at d = 0, η = 1; the world reports the truth, and the model
 //!   uses accuracy `1 − 2⁻²⁰` so that the log-likelihood ratio stays finite.
 //! - **Co-sense**: the (round, rock) pairs in which two or more rovers took at least one
@@ -59,6 +65,9 @@ pub struct RsConfig {
     pub prior_logodds: f64,
     /// Reward for sampling a good rock (and minus that for a bad one), and for exiting.
     pub reward: f64,
+    /// A rover whose script ends before the next synchronization replans alone under
+    /// its local belief (naive planning, no messages) instead of idling.
+    pub replan_when_done: bool,
 }
 
 impl RsConfig {
@@ -73,6 +82,7 @@ impl RsConfig {
             discount: 0.95,
             prior_logodds: 0.0,
             reward: 10.0,
+            replan_when_done: true,
         }
     }
 
@@ -260,10 +270,10 @@ impl World {
             Action::Sample => {
                 if let Some(rock) = self.rocks.iter().position(|&c| c == self.pos[robot]) {
                     out.sampled = Some(rock);
-                    out.reward = if self.good[rock] && !self.consumed[rock] {
-                        self.cfg.reward
-                    } else {
-                        -self.cfg.reward
+                    out.reward = match (self.consumed[rock], self.good[rock]) {
+                        (true, _) => 0.0,
+                        (false, true) => self.cfg.reward,
+                        (false, false) => -self.cfg.reward,
                     };
                     self.consumed[rock] = true;
                 }
@@ -405,8 +415,8 @@ impl Rollouts<FinitePlan> for RoverModel<'_> {
                         continue;
                     }
                     let post = p * lg / po;
-                    // Expected reward of sampling: the rock may be consumed (then bad).
-                    let sample_value = self.cfg.reward * (avail * (2.0 * post - 1.0) - (1.0 - avail));
+                    // Expected reward of sampling: nothing if a teammate consumed it first.
+                    let sample_value = self.cfg.reward * avail * (2.0 * post - 1.0);
                     // The executed rule samples when the posterior favors a good rock.
                     if post > 0.5 {
                         value += po * sample_value;
