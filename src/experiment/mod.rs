@@ -138,6 +138,8 @@ pub struct TrialMetrics {
     /// Fraction of targets whose belief (P > 1/2) agrees with the truth at the end,
     /// averaged over robots (ties count 1/2).
     pub belief_accuracy: f64,
+    /// Steps until every robot had finished (exited) or the horizon.
+    pub episode_steps: f64,
     /// Mean planning time per round (microseconds, wall clock).
     pub plan_us: f64,
     /// Number of anticipated messages sent.

@@ -27,6 +27,8 @@ pub struct ArmSummary {
     pub belief_accuracy: MeanCi,
     /// Planning time per round (µs).
     pub plan_us: MeanCi,
+    /// Steps until every robot finished.
+    pub episode_steps: MeanCi,
     /// Payload bytes per anticipated message (mean over trials with messages).
     pub anticipated_payload: f64,
     /// On-wire bytes per anticipated message.
@@ -75,6 +77,7 @@ pub fn summarize(arm: &str, trials: &[TrialMetrics]) -> ArmSummary {
         fusion_error_max: trials.iter().map(|t| t.fusion_error).fold(0.0, f64::max),
         belief_accuracy: mean_ci(&column(trials, |t| t.belief_accuracy)),
         plan_us: mean_ci(&column(trials, |t| t.plan_us)),
+        episode_steps: mean_ci(&column(trials, |t| t.episode_steps)),
         anticipated_payload: weighted(trials, |t| t.anticipated_msgs, |t| t.anticipated_payload),
         anticipated_wire: weighted(trials, |t| t.anticipated_msgs, |t| t.anticipated_wire),
         realized_payload: weighted(trials, |t| t.realized_msgs, |t| t.realized_payload),
@@ -158,13 +161,13 @@ pub fn write_outputs(
     let mut csv = std::io::BufWriter::new(std::fs::File::create(dir.join("trials.csv"))?);
     writeln!(
         csv,
-        "arm,trial,reward,co_sense,kl,kl_reverse,fusion_error,belief_accuracy,plan_us,anticipated_msgs,anticipated_payload,anticipated_wire,realized_msgs,realized_payload,realized_wire"
+        "arm,trial,reward,co_sense,kl,kl_reverse,fusion_error,belief_accuracy,episode_steps,plan_us,anticipated_msgs,anticipated_payload,anticipated_wire,realized_msgs,realized_payload,realized_wire"
     )?;
     for (arm, trials) in arms {
         for t in trials {
             writeln!(
                 csv,
-                "{arm},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                "{arm},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 t.trial,
                 t.reward,
                 t.co_sense,
@@ -172,6 +175,7 @@ pub fn write_outputs(
                 t.kl_reverse,
                 t.fusion_error,
                 t.belief_accuracy,
+                t.episode_steps,
                 t.plan_us,
                 t.anticipated_msgs,
                 t.anticipated_payload,

@@ -211,6 +211,7 @@ pub fn run_trial(cfg: &RsConfig, seed: u64, trial: u64, arm: &Arm) -> TrialMetri
                     }
                 }
                 let res = world.step(i, t, action);
+                m.episode_steps = f64::from(t + 1);
                 m.reward += cfg.discount.powi(t as i32) * res.reward;
                 if let Some((rock, good)) = res.reading {
                     let z = model_accuracy(distance(world.position(i), layout.rocks[rock]));
