@@ -18,6 +18,7 @@
 //!   centralized joint enumeration, generic over the family.
 //! - [`rng`]: seeded portable random streams keyed by (seed, trial, robot, round, purpose).
 //! - [`testbed`]: the paper's testbeds, each split into a world and a robot model.
+//! - [`team`]: Algorithm 1 as per-robot agents (plan, act, fuse), shared by every driver.
 //! - [`experiment`]: paired experiments (arms, runner, statistics, reports).
 //! - [`demo`]: the `fedaif demo` walk-through.
 #![warn(missing_docs)]
@@ -31,5 +32,6 @@ pub mod family;
 pub mod fusion;
 pub mod plan;
 pub mod rng;
+pub mod team;
 pub mod testbed;
 pub mod wire;

@@ -11,10 +11,11 @@ use std::time::Instant;
 use rand::seq::SliceRandom;
 
 use super::{Arm, Planning, TrialMetrics};
-use crate::family::{Finite, FinitePlan, Reading, SparseVec};
-use crate::plan::{AnticipatedMessage, Epistemic, Rollouts, commit, sequential_commitment};
+use crate::family::FinitePlan;
+use crate::plan::{AnticipatedMessage, Epistemic};
 use crate::rng::{ANY_ROBOT, Purpose, stream};
-use crate::testbed::rocksample::{Action, Layout, RoverModel, RsConfig, World, distance, model_accuracy};
+use crate::team::rocksample::{Realized, Rover};
+use crate::testbed::rocksample::{Layout, RsConfig, World, model_accuracy};
 use crate::wire::{Encoding, block_len, payload_bytes};
 
 /// The centralized posterior log-odds given every reading in the log.
@@ -76,17 +77,50 @@ fn anticipated_counts(msg: &AnticipatedMessage<FinitePlan>) -> Vec<usize> {
     counts
 }
 
-/// Run trial `trial` of `arm` under `seed` and return its metrics.
+/// Run trial `trial` of `arm` under `seed` and return its metrics: the in-process
+/// driver of Algorithm 1 over [`Rover`] agents and the [`World`].
 pub fn run_trial(cfg: &RsConfig, seed: u64, trial: u64, arm: &Arm) -> TrialMetrics {
-    let family = Finite::binary(cfg.rocks).expect("at least one rock");
+    run_trial_traced(cfg, seed, trial, arm, &mut |_| {})
+}
+
+/// What the in-process driver did in one round, for equivalence checks against other
+/// drivers: the commitment order, each rover's chosen policy, and the beliefs after fusion.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoundTrace {
+    /// The round.
+    pub round: u32,
+    /// Commitment order (active rovers).
+    pub order: Vec<usize>,
+    /// (rover, committed policy) in commitment order.
+    pub commitments: Vec<(usize, usize)>,
+    /// Each rover's natural parameter after fusion.
+    pub eta: Vec<Vec<f64>>,
+    /// Discounted team reward so far.
+    pub reward: f64,
+}
+
+/// The commitment order of `round`: the active rovers, shuffled by the round's stream.
+pub fn commit_order(seed: u64, trial: u64, round: u32, active: &[usize]) -> Vec<usize> {
+    let mut order = active.to_vec();
+    order.shuffle(&mut stream(seed, trial, ANY_ROBOT, round, Purpose::CommitOrder));
+    order
+}
+
+/// [`run_trial`], calling `trace` after every round.
+pub fn run_trial_traced(
+    cfg: &RsConfig,
+    seed: u64,
+    trial: u64,
+    arm: &Arm,
+    trace: &mut dyn FnMut(&RoundTrace),
+) -> TrialMetrics {
     let layout = Layout::draw(cfg, seed, trial);
     let mut world = World::new(cfg, seed, trial);
     let truth = world.truth().to_vec();
     let n = cfg.robots;
-    let prior = family.prior_logodds(cfg.prior_logodds);
-    // Shared summary z = (η, ρ) for communicating arms; per-rover copies for Local.
-    let mut eta: Vec<Vec<f64>> = vec![prior.clone(); n];
-    let mut rho: Vec<Vec<f64>> = vec![vec![1.0; cfg.rocks]; n];
+    let mut rovers: Vec<Rover> = (0..n)
+        .map(|i| Rover::new(i, cfg, &layout.rocks, layout.starts[i], arm, Some(truth.clone())))
+        .collect();
     let mut m = TrialMetrics {
         trial,
         ..Default::default()
@@ -102,66 +136,32 @@ pub fn run_trial(cfg: &RsConfig, seed: u64, trial: u64, arm: &Arm) -> TrialMetri
         if active.is_empty() || t0 >= cfg.horizon {
             break;
         }
-        let models: Vec<RoverModel> = (0..n)
-            .map(|i| RoverModel {
-                cfg,
-                rocks: &layout.rocks,
-                pos: world.position(i),
-                t0,
-                known: arm.oracle.then_some(truth.as_slice()),
-            })
-            .collect();
-        let dyn_models: Vec<&dyn Rollouts<_>> = models.iter().map(|m| m as &dyn Rollouts<_>).collect();
+        for &i in &active {
+            rovers[i].begin_round(round, world.position(i));
+        }
 
-        // Plan.
+        // Plan: naive rovers plan alone; coordinated rovers commit in the round's order,
+        // each given the messages of those before it.
         let started = Instant::now();
-        let mut chosen = vec![None; n];
-        match arm.planning {
-            Planning::Naive => {
-                let cfg_np = arm.naive_config();
-                for &i in &active {
-                    let c = commit(&family, &eta[i], &rho[i], i, round, &models[i], &[], &cfg_np);
-                    chosen[i] = Some(c.candidate.policy);
-                }
-            }
-            Planning::Coordinated(pcfg) => {
-                // Communicating arms share one belief; rover 0's copy is the shared one.
-                let mut order = active.clone();
-                order.shuffle(&mut stream(seed, trial, ANY_ROBOT, round, Purpose::CommitOrder));
-                let plan = sequential_commitment(
-                    &family,
-                    &eta[active[0]],
-                    &rho[active[0]],
-                    &dyn_models,
-                    &order,
-                    round,
-                    &pcfg,
-                );
-                for c in &plan.commitments {
-                    chosen[c.robot] = Some(c.candidate.policy);
-                    let (p, w) = message_bytes(&anticipated_counts(&c.message));
-                    ant_payload += p;
-                    ant_wire += w;
-                    ant_msgs += 1;
-                }
+        let order = commit_order(seed, trial, round, &active);
+        let mut messages: Vec<AnticipatedMessage<FinitePlan>> = Vec::new();
+        let mut commitments = Vec::with_capacity(active.len());
+        let coordinated = matches!(arm.planning, Planning::Coordinated(_));
+        for &i in if coordinated { &order } else { &active } {
+            let c = rovers[i].plan(&messages);
+            commitments.push((i, c.candidate.policy));
+            if coordinated {
+                let (p, w) = message_bytes(&anticipated_counts(&c.message));
+                ant_payload += p;
+                ant_wire += w;
+                ant_msgs += 1;
+                messages.push(c.message);
             }
         }
         plan_us += started.elapsed().as_secs_f64() * 1e6;
-
         plan_rounds += 1;
 
-        // Act for T steps.
-        let mut scripts: Vec<std::collections::VecDeque<Action>> = (0..n)
-            .map(|i| match chosen[i] {
-                Some(p) => models[i].script(p).actions.into(),
-                None => Default::default(),
-            })
-            .collect();
-        drop(dyn_models);
-        drop(models);
-        let mut delta: Vec<Vec<(u32, f64)>> = vec![Vec::new(); n];
-        let mut consumed_now: Vec<Vec<usize>> = vec![Vec::new(); n];
-        let mut sensed = vec![vec![false; cfg.rocks]; n];
+        // Act for T steps; within a step rovers act in id order.
         for step in 0..cfg.period {
             let t = t0 + step;
             if t >= cfg.horizon {
@@ -171,118 +171,53 @@ pub fn run_trial(cfg: &RsConfig, seed: u64, trial: u64, arm: &Arm) -> TrialMetri
                 if world.has_exited(i) {
                     continue;
                 }
-                if scripts[i].is_empty() && cfg.replan_when_done {
-                    // Replan alone under the local belief until the next synchronization.
-                    let local: Vec<f64> = {
-                        let mut e = eta[i].clone();
-                        for &(k, v) in &delta[i] {
-                            e[k as usize] += v;
-                        }
-                        e
-                    };
-                    let mut local_rho = rho[i].clone();
-                    for &r in &consumed_now[i] {
-                        local_rho[r] = 0.0;
-                    }
-                    let model = RoverModel {
-                        cfg,
-                        rocks: &layout.rocks,
-                        pos: world.position(i),
-                        t0: t,
-                        known: arm.oracle.then_some(truth.as_slice()),
-                    };
-                    let c = commit(&family, &local, &local_rho, i, round, &model, &[], &arm.naive_config());
-                    scripts[i] = model.script(c.candidate.policy).actions.into();
-                }
-                let mut action = scripts[i].pop_front().unwrap_or(Action::Idle);
-                if action == Action::Sample {
-                    let rock = layout.rocks.iter().position(|&c| c == world.position(i));
-                    let favorable = rock.is_some_and(|r| {
-                        let lo = eta[i][r] + delta[i].iter().filter(|d| d.0 as usize == r).map(|d| d.1).sum::<f64>();
-                        let p = if arm.oracle {
-                            f64::from(u8::from(truth[r]))
-                        } else {
-                            sigmoid(lo)
-                        };
-                        p > 0.5 && rho[i][r] > 0.0 && !consumed_now[i].contains(&r)
-                    });
-                    if !favorable {
-                        action = Action::Idle;
-                    }
-                }
+                let action = rovers[i].next_action(t);
                 let res = world.step(i, t, action);
                 m.episode_steps = f64::from(t + 1);
                 m.reward += cfg.discount.powi(t as i32) * res.reward;
-                if let Some((rock, good)) = res.reading {
-                    let z = model_accuracy(distance(world.position(i), layout.rocks[rock]));
-                    let inc = family.data_increment(&[(
-                        Reading {
-                            unknown: rock as u32,
-                            accuracy: z,
-                        },
-                        usize::from(good),
-                    )]);
-                    delta[i].extend(inc.iter().map(|(k, v)| (k as u32, v)));
-                    sensed[i][rock] = true;
-                }
-                if let Some(rock) = res.sampled {
-                    consumed_now[i].push(rock);
-                }
+                rovers[i].observe(&res, world.position(i));
             }
         }
         m.co_sense += (0..cfg.rocks)
-            .filter(|&r| (0..n).filter(|&i| sensed[i][r]).count() >= 2)
+            .filter(|&r| active.iter().filter(|&&i| rovers[i].sensed()[r]).count() >= 2)
             .count() as f64;
 
         // Fuse.
-        let increments: Vec<SparseVec> = delta.into_iter().map(SparseVec::from_pairs).collect();
-        for &i in &active {
-            let (p, w) = message_bytes(&[increments[i].nnz()]);
+        let realized: Vec<(usize, Realized)> = active.iter().map(|&i| (i, rovers[i].realized())).collect();
+        for (_, r) in &realized {
+            let (p, w) = message_bytes(&[r.increment.nnz()]);
             real_payload += p;
             real_wire += w;
             real_msgs += 1;
         }
-        match arm.fusion {
-            None => {
-                for &i in &active {
-                    increments[i].add_to(&mut eta[i], 1.0);
-                    for &r in &consumed_now[i] {
-                        rho[i][r] = 0.0;
-                    }
-                }
-            }
-            Some(rule) => {
-                let refs: Vec<&SparseVec> = active.iter().map(|&i| &increments[i]).collect();
-                let fused = rule.fuse(&eta[active[0]], active.len(), &refs);
-                let mut shared_rho = rho[active[0]].clone();
-                for r in consumed_now.iter().flatten() {
-                    shared_rho[*r] = 0.0;
-                }
-                for i in 0..n {
-                    eta[i].clone_from(&fused);
-                    rho[i].clone_from(&shared_rho);
-                }
-            }
+        let refs: Vec<(usize, &Realized)> = realized.iter().map(|(i, r)| (*i, r)).collect();
+        for rover in &mut rovers {
+            rover.fuse(round, &refs);
         }
         let central = central_logodds(cfg, &world);
         for &i in &active {
-            kl_sum += logodds_kl(&central, &eta[i]);
-            kl_rev_sum += logodds_kl(&eta[i], &central);
+            let eta = rovers[i].eta();
+            kl_sum += logodds_kl(&central, eta);
+            kl_rev_sum += logodds_kl(eta, &central);
             kl_count += 1;
-            let err = eta[i]
-                .iter()
-                .zip(&central)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0, f64::max);
+            let err = eta.iter().zip(&central).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             m.fusion_error = m.fusion_error.max(err);
         }
+        trace(&RoundTrace {
+            round,
+            order: if coordinated { order } else { active.clone() },
+            commitments,
+            eta: rovers.iter().map(|r| r.eta().to_vec()).collect(),
+            reward: m.reward,
+        });
     }
 
     m.kl = kl_sum / kl_count.max(1) as f64;
     m.kl_reverse = kl_rev_sum / kl_count.max(1) as f64;
-    m.belief_accuracy = (0..n)
-        .map(|i| {
-            eta[i]
+    m.belief_accuracy = rovers
+        .iter()
+        .map(|r| {
+            r.eta()
                 .iter()
                 .zip(&truth)
                 .map(|(&lo, &good)| {

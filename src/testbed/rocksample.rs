@@ -19,7 +19,8 @@
 //!   belief about the rock is not updated by it; consumption is shared as a resource
 //!   (Remark 2), realized at fusion.
 //! - **Exit**: moving east off the grid earns +10; the rover is then inactive (no
-//!   actions, readings, messages, or commitment slot) for the rest of the episode.
+//!   actions, readings, messages of its own, or commitment slot) for the rest of the
+//!   episode; it keeps receiving and fusing the team's realized increments.
 //! - **Policies**: per rock believed unsampled, the shortest path (x first, then y), two
 //!   readings of the rock en route (after ⌊D/3⌋ and ⌊2D/3⌋ of the D moves), and on
 //!   arrival a sample if the rover's current posterior favors a good rock (P > 1/2) and
