@@ -167,15 +167,15 @@ pub fn run_trial_traced(
             if t >= cfg.horizon {
                 break;
             }
-            for i in 0..n {
+            for (i, rover) in rovers.iter_mut().enumerate() {
                 if world.has_exited(i) {
                     continue;
                 }
-                let action = rovers[i].next_action(t);
+                let action = rover.next_action(t);
                 let res = world.step(i, t, action);
                 m.episode_steps = f64::from(t + 1);
                 m.reward += cfg.discount.powi(t as i32) * res.reward;
-                rovers[i].observe(&res, world.position(i));
+                rover.observe(&res, world.position(i));
             }
         }
         m.co_sense += (0..cfg.rocks)
