@@ -65,16 +65,20 @@ pub enum BlockKind {
     PlannedReadings = 4,
     /// Expected resource change: (resource, change).
     ResourceChange = 5,
+    /// A whole natural parameter (its nonzero coordinates): a robot's belief reported
+    /// for metrics, or sent to a robot that rejoins.
+    Snapshot = 6,
 }
 
 impl BlockKind {
     /// All kinds, in code order.
-    pub const ALL: [BlockKind; 5] = [
+    pub const ALL: [BlockKind; 6] = [
         Self::Realized,
         Self::Anticipated,
         Self::PlannedVisits,
         Self::PlannedReadings,
         Self::ResourceChange,
+        Self::Snapshot,
     ];
 
     /// The kind with wire code `code`, if any.
@@ -85,6 +89,7 @@ impl BlockKind {
             3 => Some(Self::PlannedVisits),
             4 => Some(Self::PlannedReadings),
             5 => Some(Self::ResourceChange),
+            6 => Some(Self::Snapshot),
             _ => None,
         }
     }
@@ -102,6 +107,7 @@ impl BlockKind {
             Self::PlannedVisits => "planned-visits",
             Self::PlannedReadings => "planned-readings",
             Self::ResourceChange => "resource-change",
+            Self::Snapshot => "snapshot",
         }
     }
 
@@ -111,7 +117,7 @@ impl BlockKind {
         match self {
             Self::PlannedVisits => family == FamilyKind::Dirichlet,
             Self::PlannedReadings => family == FamilyKind::Finite,
-            Self::Realized | Self::Anticipated | Self::ResourceChange => true,
+            Self::Realized | Self::Anticipated | Self::ResourceChange | Self::Snapshot => true,
         }
     }
 
@@ -236,7 +242,7 @@ impl Schema {
     /// The dimension a block of `kind` must declare for this receiver.
     pub fn dim_for(&self, kind: BlockKind) -> u32 {
         match kind {
-            BlockKind::Realized | BlockKind::Anticipated => self.param_dim,
+            BlockKind::Realized | BlockKind::Anticipated | BlockKind::Snapshot => self.param_dim,
             BlockKind::PlannedVisits => self.contexts,
             BlockKind::PlannedReadings => self.unknowns,
             BlockKind::ResourceChange => self.resources,
@@ -486,9 +492,10 @@ enum ValueRule {
 fn value_rule(family: FamilyKind, kind: BlockKind) -> ValueRule {
     match (family, kind) {
         (_, BlockKind::PlannedReadings) => ValueRule::Accuracy,
-        (FamilyKind::Dirichlet, BlockKind::Realized | BlockKind::Anticipated | BlockKind::PlannedVisits) => {
-            ValueRule::Count
-        }
+        (
+            FamilyKind::Dirichlet,
+            BlockKind::Realized | BlockKind::Anticipated | BlockKind::PlannedVisits | BlockKind::Snapshot,
+        ) => ValueRule::Count,
         _ => ValueRule::Free,
     }
 }
