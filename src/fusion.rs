@@ -49,7 +49,7 @@ impl FusionRule {
     /// are the robots' realized increments `Δη^i`, added in the order given.
     pub fn fuse_into(self, eta: &mut [f64], n: usize, increments: &[&SparseVec]) {
         let (prior_copies, weight) = match self {
-            Self::Naive => (n as f64, 1.0),
+            Self::Naive => (n.max(1) as f64, 1.0),
             Self::Exact => (1.0, 1.0),
             Self::CovarianceIntersection => (1.0, 1.0 / n.max(1) as f64),
         };

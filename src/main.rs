@@ -8,7 +8,7 @@ use clap::{Parser, Subcommand};
 
 use fedaif::experiment::report::{comparisons, paired, summarize, table, write_outputs};
 use fedaif::experiment::{Arm, Channel, STANDARD_ARMS, run_paired};
-use fedaif::testbed::rocksample::RsConfig;
+use fedaif::testbed::rocksample::{MAX_SIZE, RsConfig};
 
 /// fedaif: federated active inference with anticipated evidence.
 #[derive(Parser, Debug)]
@@ -81,11 +81,12 @@ fn parse_map(map: &str) -> anyhow::Result<(i32, usize)> {
     let r: usize = r
         .parse()
         .with_context(|| format!("--map {map:?}: rock count {r:?} is not a number"))?;
-    if g < 2 || r == 0 || r > (g * g) as usize {
-        bail!(
-            "--map {map:?}: need a grid of at least 2 and between 1 and {} rocks",
-            g.max(0) * g.max(0)
-        );
+    if !(2..=MAX_SIZE).contains(&g) {
+        bail!("--map {map:?}: the grid size must be between 2 and {MAX_SIZE}");
+    }
+    let most = ((g as usize) * (g as usize)).min(u16::MAX as usize);
+    if r == 0 || r > most {
+        bail!("--map {map:?}: need between 1 and {most} rocks on a {g}x{g} grid");
     }
     Ok((g, r))
 }

@@ -68,17 +68,21 @@ pub enum BlockKind {
     /// A whole natural parameter (its nonzero coordinates): a robot's belief reported
     /// for metrics, or sent to a robot that rejoins.
     Snapshot = 6,
+    /// Realized resource change of a round (e.g. consumed rocks): (resource, change).
+    /// Kind 5 is the anticipated change of a plan; this is what happened.
+    ResourceRealized = 7,
 }
 
 impl BlockKind {
     /// All kinds, in code order.
-    pub const ALL: [BlockKind; 6] = [
+    pub const ALL: [BlockKind; 7] = [
         Self::Realized,
         Self::Anticipated,
         Self::PlannedVisits,
         Self::PlannedReadings,
         Self::ResourceChange,
         Self::Snapshot,
+        Self::ResourceRealized,
     ];
 
     /// The kind with wire code `code`, if any.
@@ -90,6 +94,7 @@ impl BlockKind {
             4 => Some(Self::PlannedReadings),
             5 => Some(Self::ResourceChange),
             6 => Some(Self::Snapshot),
+            7 => Some(Self::ResourceRealized),
             _ => None,
         }
     }
@@ -108,6 +113,7 @@ impl BlockKind {
             Self::PlannedReadings => "planned-readings",
             Self::ResourceChange => "resource-change",
             Self::Snapshot => "snapshot",
+            Self::ResourceRealized => "resource-realized",
         }
     }
 
@@ -117,7 +123,7 @@ impl BlockKind {
         match self {
             Self::PlannedVisits => family == FamilyKind::Dirichlet,
             Self::PlannedReadings => family == FamilyKind::Finite,
-            Self::Realized | Self::Anticipated | Self::ResourceChange | Self::Snapshot => true,
+            Self::Realized | Self::Anticipated | Self::ResourceChange | Self::Snapshot | Self::ResourceRealized => true,
         }
     }
 
@@ -245,7 +251,7 @@ impl Schema {
             BlockKind::Realized | BlockKind::Anticipated | BlockKind::Snapshot => self.param_dim,
             BlockKind::PlannedVisits => self.contexts,
             BlockKind::PlannedReadings => self.unknowns,
-            BlockKind::ResourceChange => self.resources,
+            BlockKind::ResourceChange | BlockKind::ResourceRealized => self.resources,
         }
     }
 }
@@ -882,7 +888,7 @@ mod tests {
             assert_eq!(BlockKind::from_code(k.code()), Some(k));
         }
         assert_eq!(BlockKind::from_code(0), None);
-        assert_eq!(BlockKind::from_code(6), None);
+        assert_eq!(BlockKind::from_code(8), None);
         for e in [Encoding::F64, Encoding::F32] {
             assert_eq!(Encoding::from_code(e.code()), Some(e));
         }

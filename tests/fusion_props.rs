@@ -77,7 +77,9 @@ fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
 }
 
-/// Exact fusion over rounds equals the prior plus every increment; naive fusion over k
+/// The algebra of the rules: exact fusion over rounds equals the prior plus every
+/// increment (that these sums equal batch conditioning on the pooled raw data is tested
+/// per family in `*_props.rs`); naive fusion over k
 /// synchronizations gives `n^k η_0 + Σ_s n^(k−s) Σ_i Δ_{i,s}`, i.e. counts the prior
 /// n^k-fold; CI gives `η_0 + (1/n) Σ Δ`.
 fn rules_over_rounds<F: Instance>(seed: u64) -> Result<(), TestCaseError> {

@@ -213,6 +213,16 @@ proptest! {
         for e in exactness_errors(&f, &eta_f, &plan) {
             prop_assert!(e <= 1e-12, "finite {e}");
         }
+        // Independently of the finite-sum code: the credited gain is the increase of the
+        // joint gain, I(θ; o_<i, o_i) − I(θ; o_<i).
+        let mut before: Vec<FinitePlan> = Vec::new();
+        for c in &plan.commitments {
+            let mut with = before.clone();
+            with.push(c.candidate.plan.clone());
+            let increase = f.joint_gain(&eta_f, &with) - f.joint_gain(&eta_f, &before);
+            prop_assert!((c.gain - increase).abs() <= 1e-12, "{} vs {increase}", c.gain);
+            before = with;
+        }
     }
 
     /// Joint enumeration and sequential commitment agree with one robot, and with n = 1

@@ -182,7 +182,7 @@ fn corrected_fusion_matches_the_centralized_posterior() {
     }
     let nf = col(&r, "NF-NP");
     assert!(nf.iter().all(|t| t.fusion_error > 1.0));
-    assert!(mean(&nf.iter().map(|t| t.kl).collect::<Vec<_>>()) > 1e-4);
+    assert!(mean(&nf.iter().map(|t| t.kl).collect::<Vec<_>>()) > 0.1);
 }
 
 /// Coordination with the exact gain removes co-sensing and adds reward (p < 0.001);

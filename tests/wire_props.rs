@@ -333,7 +333,7 @@ fn header_errors() {
     assert_eq!(with(&|b| b[6] = 0), WireError::UnknownFamily { code: 0 });
     assert_eq!(with(&|b| b[6] = 4), WireError::UnknownFamily { code: 4 });
     assert_eq!(with(&|b| b[7] = 0), WireError::UnknownKind { code: 0 });
-    assert_eq!(with(&|b| b[7] = 7), WireError::UnknownKind { code: 7 });
+    assert_eq!(with(&|b| b[7] = 8), WireError::UnknownKind { code: 8 });
     assert_eq!(with(&|b| b[8] = 3), WireError::UnknownEncoding { code: 3 });
     assert_eq!(with(&|b| b[9] = 1), WireError::NonzeroFlags { flags: 1 });
     let mut r = [0u8; 8];

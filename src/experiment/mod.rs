@@ -148,11 +148,11 @@ pub struct TrialMetrics {
     pub anticipated_payload: f64,
     /// Mean on-wire bytes per anticipated message (f32 blocks with headers).
     pub anticipated_wire: f64,
-    /// Number of realized evidence messages sent.
+    /// Number of realized messages sent (evidence and consumption blocks; none for Local).
     pub realized_msgs: f64,
-    /// Mean payload bytes per realized evidence message.
+    /// Mean payload bytes per realized message.
     pub realized_payload: f64,
-    /// Mean on-wire bytes per realized evidence message.
+    /// Mean on-wire bytes per realized message.
     pub realized_wire: f64,
 }
 

@@ -50,10 +50,7 @@ fn sigmoid(x: f64) -> f64 {
 
 /// `KL(q_a ‖ q_b)` for two vectors of independent log-odds.
 pub fn logodds_kl(a: &[f64], b: &[f64]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(&x, &y)| bernoulli_kl(sigmoid(x), sigmoid(y)))
-        .sum()
+    a.iter().zip(b).map(|(&x, &y)| bernoulli_kl(x, y)).sum()
 }
 
 /// Payload and on-wire bytes of a message made of blocks with these entry counts (f32).
@@ -184,11 +181,14 @@ pub fn run_trial_traced(
 
         // Fuse.
         let realized: Vec<(usize, Realized)> = active.iter().map(|&i| (i, rovers[i].realized())).collect();
-        for (_, r) in &realized {
-            let (p, w) = message_bytes(&[r.increment.nnz()]);
-            real_payload += p;
-            real_wire += w;
-            real_msgs += 1;
+        if arm.fusion.is_some() {
+            // The realized message: the evidence block and the consumption block.
+            for (_, r) in &realized {
+                let (p, w) = message_bytes(&[r.increment.nnz(), r.consumed.len()]);
+                real_payload += p;
+                real_wire += w;
+                real_msgs += 1;
+            }
         }
         let refs: Vec<(usize, &Realized)> = realized.iter().map(|(i, r)| (*i, r)).collect();
         for rover in &mut rovers {
@@ -242,4 +242,22 @@ pub fn run_trial_traced(
     m.realized_payload = real_payload as f64 / real_msgs.max(1) as f64;
     m.realized_wire = real_wire as f64 / real_msgs.max(1) as f64;
     m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn logodds_kl_matches_the_closed_form() {
+        let kl = |p: f64, q: f64| p * (p / q).ln() + (1.0 - p) * ((1.0 - p) / (1.0 - q)).ln();
+        let s = |x: f64| 1.0 / (1.0 + (-x).exp());
+        for (x, y) in [(2.2, 6.6), (0.0, 3.0), (4.0, -4.0), (-1.5, 0.3)] {
+            let got = logodds_kl(&[x], &[y]);
+            assert!((got - kl(s(x), s(y))).abs() < 1e-12, "{x} {y}: {got}");
+        }
+        assert!((logodds_kl(&[2.2, 0.0], &[6.6, 3.0]) - kl(s(2.2), s(6.6)) - kl(0.5, s(3.0))).abs() < 1e-12);
+        // Saturated beliefs stay finite.
+        assert!(logodds_kl(&[3.0], &[800.0]).is_finite());
+    }
 }

@@ -21,6 +21,15 @@ pub trait Coordinated: ConjugateFamily {
     /// epistemic channel in `mode` (never called with [`EpistemicMode::Off`]).
     fn epistemic_message(&self, eta_g: &[f64], plan: &Self::Plan, mode: EpistemicMode) -> Epistemic<Self::Plan>;
 
+    /// The belief a robot rolls its candidates out under for their task value, given the
+    /// shared `eta_g` and the anticipated `eta_tilde`. Algorithm 1 rolls out under
+    /// `eta_tilde`; that is the default, and for Gaussian and Dirichlet beliefs it leaves
+    /// the predictive mean unchanged (Sec. 6).
+    fn rollout_belief<'a>(&self, eta_g: &'a [f64], eta_tilde: &'a [f64]) -> &'a [f64] {
+        let _ = eta_g;
+        eta_tilde
+    }
+
     /// The anticipated increment a receiver rebuilds from a message.
     fn anticipated_increment(&self, eta_g: &[f64], msg: &Epistemic<Self::Plan>) -> SparseVec {
         match msg {
@@ -104,6 +113,14 @@ impl Coordinated for Finite {
             EpistemicMode::Exact => Epistemic::Plan(plan.clone()),
             _ => Epistemic::Mean(self.mean_increment(eta_g, plan)),
         }
+    }
+
+    /// The shared belief: in a finite class the mean log-likelihood increment moves the
+    /// predictive probabilities away from 1/2, but a robot acts on the shared belief plus
+    /// its own readings until the next synchronization, so its task value is rolled out
+    /// under that belief (the anticipated consumption still enters through the resources).
+    fn rollout_belief<'a>(&self, eta_g: &'a [f64], _eta_tilde: &'a [f64]) -> &'a [f64] {
+        eta_g
     }
 
     /// `Mean`: the gain at `eta_tilde` (Theorem 1(c) says it can miss the redundancy);

@@ -72,7 +72,7 @@ pub fn commit<F: Coordinated, R: Rollouts<F::Plan> + ?Sized>(
             r.add_to(&mut rho_tilde, 1.0);
         }
     }
-    let candidates = model.candidates(&eta_tilde, &rho_tilde);
+    let candidates = model.candidates(family.rollout_belief(eta_g, &eta_tilde), &rho_tilde);
     assert!(!candidates.is_empty(), "robot {robot} has no candidate policy");
     let evaluated = candidates.len();
     let gains = if cfg.epistemic_weight == 0.0 {
@@ -84,7 +84,10 @@ pub fn commit<F: Coordinated, R: Rollouts<F::Plan> + ?Sized>(
     let mut best: Option<(f64, f64, Candidate<F::Plan>)> = None;
     for (cand, gain) in candidates.into_iter().zip(gains) {
         let score = cand.value + cand.own_state + cfg.epistemic_weight * gain;
-        if best.as_ref().is_none_or(|(s, _, _)| score > *s) {
+        if best
+            .as_ref()
+            .is_none_or(|(s, _, _)| score > *s || (s.is_nan() && !score.is_nan()))
+        {
             best = Some((score, gain, cand));
         }
     }

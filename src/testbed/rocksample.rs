@@ -21,6 +21,10 @@
 //! - **Exit**: moving east off the grid earns +10; the rover is then inactive (no
 //!   actions, readings, messages of its own, or commitment slot) for the rest of the
 //!   episode; it keeps receiving and fusing the team's realized increments.
+//! - **Plans and rounds**: a rollout (and the anticipated message) covers the whole
+//!   policy, even where its second reading or its sample falls after the next
+//!   synchronization; every rover replans at every synchronization, so a policy that
+//!   is still the best is recommitted and its remaining readings are planned again.
 //! - **Policies**: per rock believed unsampled, the shortest path (x first, then y), two
 //!   readings of the rock en route (after ⌊D/3⌋ and ⌊2D/3⌋ of the D moves), and on
 //!   arrival a sample if the rover's current posterior favors a good rock (P > 1/2) and
@@ -46,6 +50,9 @@ use crate::rng::{ANY_ROBOT, Purpose, stream};
 
 /// Largest accuracy the model uses (keeps log-likelihood ratios finite at d = 0).
 pub const ACCURACY_CAP: f64 = 1.0 - 1.0 / 1_048_576.0;
+
+/// Largest grid side accepted (cells are `i32`; squared distances stay exact).
+pub const MAX_SIZE: i32 = 1024;
 
 /// Parameters of a RockSample instance.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -128,7 +135,14 @@ impl Layout {
         cells.shuffle(&mut rng);
         let rocks = cells[..cfg.rocks].to_vec();
         let n = cfg.robots as i32;
-        let starts = (0..n).map(|i| (0, ((2 * i + 1) * cfg.size) / (2 * n))).collect();
+        let starts = (0..n)
+            .map(|i| {
+                (
+                    0,
+                    ((2 * i64::from(i) + 1) * i64::from(cfg.size) / (2 * i64::from(n))) as i32,
+                )
+            })
+            .collect();
         Self { rocks, starts }
     }
 }
@@ -387,7 +401,15 @@ impl RoverModel<'_> {
 impl Rollouts<FinitePlan> for RoverModel<'_> {
     fn candidates(&self, eta: &[f64], resources: &[f64]) -> Vec<Candidate<FinitePlan>> {
         let g = self.cfg.discount;
-        let disc = |t: usize| g.powi((self.t0 as usize + t) as i32);
+        // Rewards at or past the horizon are never collected.
+        let disc = |t: usize| {
+            let at = self.t0 as usize + t;
+            if at >= self.cfg.horizon as usize {
+                0.0
+            } else {
+                g.powi(at as i32)
+            }
+        };
         let exit_steps = |x: i32| (self.cfg.size - x).max(1) as usize;
         let mut out = Vec::with_capacity(self.rocks.len() + 1);
         for (r, &rock) in self.rocks.iter().enumerate() {
