@@ -19,6 +19,8 @@
 //! - [`rng`]: seeded portable random streams keyed by (seed, trial, robot, round, purpose).
 //! - [`testbed`]: the paper's testbeds, each split into a world and a robot model.
 //! - [`team`]: Algorithm 1 as per-robot agents (plan, act, fuse), shared by every driver.
+//! - [`runtime`]: the world and robot parties over a transport (threads, or iceoryx2
+//!   shared memory between processes).
 //! - [`experiment`]: paired experiments (arms, runner, statistics, reports).
 //! - [`demo`]: the `fedaif demo` walk-through.
 #![warn(missing_docs)]
@@ -32,6 +34,7 @@ pub mod family;
 pub mod fusion;
 pub mod plan;
 pub mod rng;
+pub mod runtime;
 pub mod team;
 pub mod testbed;
 pub mod wire;

@@ -1,0 +1,277 @@
+//! The iceoryx2 transport: shared-memory publish-subscribe between the world and robot
+//! processes on one host, with no broker or daemon.
+//!
+//! - **Services** (all `[u8]` slice payloads aligned to 8 bytes, so one service carries a
+//!   7-byte and an 18 kB block alike): `fedaif/<run>/control` (world → robots),
+//!   `fedaif/<run>/actions` (robots → world), `fedaif/<run>/blocks` (robots → robots and
+//!   the world). The run identifier keeps two teams on one host apart.
+//! - **Zero copy**: a message is written once, in place, into a loaned sample, and read in
+//!   place from the received sample.
+//! - **Wake-ups**: every endpoint owns a doorbell event service `fedaif/<run>/bell/<name>`
+//!   and blocks on its listener; a publisher rings the bells of the endpoints the message
+//!   is for, so an idle process uses no CPU.
+//! - **Nothing is dropped silently**: subscriber buffers hold [`BUFFER`] samples, safe
+//!   overflow is off, and a publisher that cannot deliver for [`DELIVERY_TIMEOUT`]
+//!   (a peer stopped reading) fails with an error instead of overwriting.
+//! - **Sizing**: services are sized for the team (publishers, subscribers, nodes), with
+//!   [`EXTRA_TAPS`] spare subscribers on the block service for observers such as
+//!   `scripts/tap.py`.
+//! - **Files**: every node uses the prefix [`PREFIX`] under iceoryx2's default root; dead
+//!   nodes left by a crash are cleaned when the next node is created ([`cleanup_dead_nodes`]).
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::*;
+
+use super::transport::{Topic, Transport, TransportError};
+
+/// The file prefix of every fedaif node and service.
+pub const PREFIX: &[u8] = b"fedaif_";
+/// Samples a subscriber can hold before its publishers wait for it.
+pub const BUFFER: usize = 256;
+/// How long a publisher waits for a full subscriber before it reports an error.
+pub const DELIVERY_TIMEOUT: Duration = Duration::from_secs(2);
+/// Spare subscribers on the block service for observers (taps).
+pub const EXTRA_TAPS: usize = 4;
+
+/// Which party an endpoint is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// The world server.
+    World,
+    /// Robot `i`.
+    Robot(usize),
+}
+
+impl Role {
+    fn bell(self) -> String {
+        match self {
+            Self::World => "world".into(),
+            Self::Robot(i) => format!("r{i}"),
+        }
+    }
+}
+
+/// The iceoryx2 configuration fedaif uses (default root, fedaif prefix).
+pub fn config() -> Config {
+    let mut c = Config::default();
+    c.global.prefix = FileName::new(PREFIX).expect("a valid file prefix");
+    c
+}
+
+fn io<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> TransportError + '_ {
+    move |e| TransportError::Io(format!("{what}: {e:?}"))
+}
+
+/// Remove what crashed fedaif processes left behind (dead nodes and their services).
+/// Returns the number of dead nodes cleaned.
+pub fn cleanup_dead_nodes() -> Result<usize, TransportError> {
+    let cfg = config();
+    let mut cleaned = 0;
+    let mut failure = None;
+    Node::<ipc::Service>::list(&cfg, |state| {
+        if let NodeState::Dead(view) = state {
+            match view.try_remove_stale_resources() {
+                Ok(_) => cleaned += 1,
+                Err(e) => failure = Some(format!("{e:?}")),
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(io("listing iceoryx2 nodes"))?;
+    match failure {
+        Some(f) => Err(TransportError::Io(format!("removing a dead node's resources: {f}"))),
+        None => Ok(cleaned),
+    }
+}
+
+type Pub = Publisher<ipc::Service, [u8], ()>;
+type Sub = Subscriber<ipc::Service, [u8], ()>;
+
+/// One endpoint (the world or a robot) of a team over iceoryx2.
+pub struct Iox2 {
+    node: Node<ipc::Service>,
+    publishers: Vec<(Topic, Pub)>,
+    subscribers: Vec<(Topic, Sub)>,
+    listener: Listener<ipc::Service>,
+    /// Doorbells: index 0 the world's, index 1 + i robot i's.
+    bells: Vec<Notifier<ipc::Service>>,
+    team: usize,
+}
+
+impl std::fmt::Debug for Iox2 {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Iox2").field("team", &self.team).finish_non_exhaustive()
+    }
+}
+
+impl Iox2 {
+    /// Open the endpoint of `role` in the team `run` of `team` robots: create or open the
+    /// services, the endpoint's publishers, subscribers and doorbell.
+    pub fn open(run: &str, role: Role, team: usize) -> Result<Self, TransportError> {
+        let cfg = config();
+        let name = match role {
+            Role::World => format!("fedaif-world-{run}"),
+            Role::Robot(i) => format!("fedaif-robot{i}-{run}"),
+        };
+        let node = NodeBuilder::new()
+            .name(&NodeName::new(&name).map_err(io("node name"))?)
+            .config(&cfg)
+            .create::<ipc::Service>()
+            .map_err(io("creating the iceoryx2 node"))?;
+        // Install iceoryx2's SIGINT/SIGTERM handler now, so a signal is seen by `poll`.
+        let _ = node.wait(Duration::ZERO);
+        let nodes = team + 2 + EXTRA_TAPS;
+        let service = |topic: &str, publishers: usize, subscribers: usize| {
+            let sname = format!("fedaif/{run}/{topic}");
+            node.service_builder(&ServiceName::new(&sname).map_err(io("service name"))?)
+                .publish_subscribe::<[u8]>()
+                .payload_alignment(Alignment::new(8).expect("8 is a power of two"))
+                .max_publishers(publishers)
+                .max_subscribers(subscribers)
+                .max_nodes(nodes)
+                .subscriber_max_buffer_size(BUFFER)
+                .history_size(0)
+                .enable_safe_overflow(false)
+                .open_or_create()
+                .map_err(io("opening a publish-subscribe service"))
+        };
+        let control = service("control", 1, team + EXTRA_TAPS)?;
+        let actions = service("actions", team, 1 + EXTRA_TAPS)?;
+        let blocks = service("blocks", team, team + 1 + EXTRA_TAPS)?;
+        let publisher =
+            |svc: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>| {
+                svc.publisher_builder()
+                    .initial_max_slice_len(256)
+                    .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                    .set_backpressure_handler(|i: &BackpressureInfo| {
+                        if i.elapsed_time > DELIVERY_TIMEOUT {
+                            BackpressureAction::DiscardDataAndFail
+                        } else {
+                            BackpressureAction::Retry
+                        }
+                    })
+                    .create()
+                    .map_err(io("creating a publisher"))
+            };
+        let subscriber =
+            |svc: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>| {
+                svc.subscriber_builder().create().map_err(io("creating a subscriber"))
+            };
+        let (publishers, subscribers) = match role {
+            Role::World => (
+                vec![(Topic::Control, publisher(&control)?)],
+                vec![
+                    (Topic::Actions, subscriber(&actions)?),
+                    (Topic::Blocks, subscriber(&blocks)?),
+                ],
+            ),
+            Role::Robot(_) => (
+                vec![
+                    (Topic::Actions, publisher(&actions)?),
+                    (Topic::Blocks, publisher(&blocks)?),
+                ],
+                vec![
+                    (Topic::Control, subscriber(&control)?),
+                    (Topic::Blocks, subscriber(&blocks)?),
+                ],
+            ),
+        };
+        let bell_service = |who: &str| {
+            let sname = format!("fedaif/{run}/bell/{who}");
+            node.service_builder(&ServiceName::new(&sname).map_err(io("service name"))?)
+                .event()
+                .max_notifiers(team + 2 + EXTRA_TAPS)
+                .max_listeners(1)
+                .max_nodes(nodes)
+                .open_or_create()
+                .map_err(io("opening a doorbell service"))
+        };
+        let listener = bell_service(&role.bell())?
+            .listener_builder()
+            .create()
+            .map_err(io("creating the doorbell listener"))?;
+        let mut bells = Vec::with_capacity(team + 1);
+        for who in std::iter::once(Role::World).chain((0..team).map(Role::Robot)) {
+            bells.push(
+                bell_service(&who.bell())?
+                    .notifier_builder()
+                    .create()
+                    .map_err(io("creating a doorbell notifier"))?,
+            );
+        }
+        Ok(Self {
+            node,
+            publishers,
+            subscribers,
+            listener,
+            bells,
+            team,
+        })
+    }
+
+    fn drain(&mut self, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
+        let mut n = 0;
+        for (topic, sub) in &self.subscribers {
+            while let Some(sample) = sub.receive().map_err(io("receiving a sample"))? {
+                on(*topic, sample.payload());
+                n += 1;
+            }
+        }
+        Ok(n)
+    }
+
+    fn check_signal(&self) -> Result<(), TransportError> {
+        match self.node.wait(Duration::ZERO) {
+            Ok(()) => Ok(()),
+            Err(_) => Err(TransportError::Interrupted),
+        }
+    }
+}
+
+impl Transport for Iox2 {
+    fn publish(&mut self, topic: Topic, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<(), TransportError> {
+        let publisher = self
+            .publishers
+            .iter()
+            .find(|(t, _)| *t == topic)
+            .map(|(_, p)| p)
+            .ok_or_else(|| TransportError::Io(format!("this endpoint does not publish on {topic:?}")))?;
+        let mut sample = publisher.loan_slice(len).map_err(io("loaning a sample"))?;
+        fill(sample.payload_mut());
+        sample.send().map_err(io("sending a sample"))?;
+        let ring = |k: usize| self.bells[k].notify().map(|_| ()).map_err(io("ringing a doorbell"));
+        match topic {
+            Topic::Actions => ring(0)?,
+            Topic::Control => (1..=self.team).try_for_each(ring)?,
+            Topic::Blocks => (0..=self.team).try_for_each(ring)?,
+        }
+        Ok(())
+    }
+
+    fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
+        self.check_signal()?;
+        let deadline = Instant::now() + timeout;
+        loop {
+            // Consume the doorbell first, then drain: a ring after the drain is not lost.
+            self.listener.try_wait(|_| {}).map_err(io("reading the doorbell"))?;
+            let n = self.drain(on)?;
+            if n > 0 {
+                return Ok(n);
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(0);
+            }
+            self.listener
+                .timed_wait(|_| {}, left.min(Duration::from_millis(100)))
+                .map_err(io("waiting on the doorbell"))?;
+            self.check_signal()?;
+        }
+    }
+}

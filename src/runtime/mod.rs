@@ -1,0 +1,98 @@
+//! The team runtime: a world and N robots that run Algorithm 1 as separate parties
+//! over a [`Transport`], the in-process [`InProc`] transport (threads) or iceoryx2
+//! shared memory between processes ([`iox2`]).
+//!
+//! The world owns the truth (it announces rounds and commitment orders, answers actions
+//! with observations, and keeps the data log); each robot owns its belief, model and
+//! planner, the [`crate::team::rocksample::Rover`] that the in-process experiment also
+//! drives. With the f64 encoding a team run reproduces the in-process experiment of the
+//! same seed exactly: the same actions, rewards and final natural parameters, because
+//! every robot fuses each round's increments by sender id through its ledger.
+
+pub mod iox2;
+pub mod launcher;
+pub mod protocol;
+pub mod robot;
+pub mod transport;
+pub mod world;
+
+use std::time::Duration;
+
+use thiserror::Error;
+
+pub use robot::{RobotCounters, run_robot};
+pub use transport::{InProc, Topic, Transport, TransportError};
+pub use world::{WorldReport, run_world};
+
+use crate::experiment::Arm;
+use crate::testbed::rocksample::RsConfig;
+use crate::wire::Encoding;
+
+/// Everything the world and the robots of one team must agree on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TeamSpec {
+    /// Grid side.
+    pub size: i32,
+    /// Rocks.
+    pub rocks: usize,
+    /// Team size n.
+    pub robots: usize,
+    /// Master seed.
+    pub seed: u64,
+    /// Trial index of the first episode under the seed.
+    pub trial: u64,
+    /// Episodes to run, trials `trial .. trial + episodes`, one after the other.
+    pub episodes: u64,
+    /// Fusion and planning (Local and Oracle are not team arms).
+    pub arm: Arm,
+    /// Value encoding of the increment blocks.
+    pub encoding: Encoding,
+    /// Common prior log-odds.
+    pub prior_logodds: f64,
+    /// How long to wait for every party at start-up.
+    pub startup_timeout: Duration,
+    /// How long to wait for any one phase before a silent party is reported.
+    pub phase_timeout: Duration,
+}
+
+impl TeamSpec {
+    /// The team protocol's global round number of local round `round` of episode `e`
+    /// (unique within a run, so blocks of different episodes never mix).
+    pub fn global_round(&self, e: u64, round: u32) -> u32 {
+        (e as u32) * self.config().rounds() + round
+    }
+
+    /// The RockSample configuration.
+    pub fn config(&self) -> RsConfig {
+        let mut cfg = RsConfig::new(self.size, self.rocks, self.robots);
+        cfg.prior_logodds = self.prior_logodds;
+        cfg
+    }
+}
+
+/// Why a team run failed.
+#[derive(Debug, Error)]
+pub enum RuntimeError {
+    /// The transport failed.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// A party did not answer in time.
+    #[error("timed out: {0}")]
+    Timeout(String),
+    /// Robots stopped answering during a phase.
+    #[error("robot(s) {robots:?} sent no {what} within {after:?}; presumed dead")]
+    RobotSilent {
+        /// The silent robots.
+        robots: Vec<u16>,
+        /// What was expected of them.
+        what: String,
+        /// The deadline.
+        after: Duration,
+    },
+    /// A message broke the protocol.
+    #[error("protocol error: {0}")]
+    Protocol(String),
+    /// The team cannot run this configuration.
+    #[error("unsupported team configuration: {0}")]
+    Unsupported(String),
+}

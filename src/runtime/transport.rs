@@ -1,0 +1,106 @@
+//! The transport a team runs over: three topics of byte messages (control from the
+//! world, actions to the world, increment blocks among robots), published by writing in
+//! place and received by borrowing, so that a shared-memory transport copies nothing.
+//! [`InProc`] is the in-process transport (threads and channels); the iceoryx2
+//! transport lives in `iox2.rs`.
+
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{Receiver, Sender, unbounded};
+use thiserror::Error;
+
+/// A team's message streams.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Topic {
+    /// World → robots: [`super::protocol::Control`] messages.
+    Control,
+    /// Robots → world: [`super::protocol::Control`] messages.
+    Actions,
+    /// Robots → robots (and the world, which counts them): [`crate::wire`] blocks.
+    Blocks,
+}
+
+/// Why a transport operation failed.
+#[derive(Debug, Error)]
+pub enum TransportError {
+    /// The peers are gone (channel closed).
+    #[error("the team's transport is closed")]
+    Closed,
+    /// A shared-memory or service error, with its description.
+    #[error("transport error: {0}")]
+    Io(String),
+    /// The process was asked to stop (SIGINT or SIGTERM).
+    #[error("interrupted by a signal")]
+    Interrupted,
+}
+
+/// One endpoint of a team's transport.
+pub trait Transport {
+    /// Publish a message of `len` bytes on `topic`; `fill` writes it in place.
+    fn publish(&mut self, topic: Topic, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<(), TransportError>;
+
+    /// Wait up to `timeout` for messages on the endpoint's topics and hand each to `on`
+    /// (borrowed, valid only during the call). Returns the number delivered.
+    fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError>;
+}
+
+/// The in-process transport: every endpoint gets its own queue; a publish copies the
+/// message to each endpoint subscribed to its topic (including the publisher's own,
+/// as a shared-memory subscriber would).
+#[derive(Debug)]
+pub struct InProc {
+    rx: Receiver<Message>,
+    peers: Vec<(Vec<Topic>, Sender<Message>)>,
+}
+
+/// A message in flight on the in-process transport.
+type Message = (Topic, Vec<u8>);
+
+impl InProc {
+    /// Endpoints for a team; `subscriptions[k]` lists the topics endpoint k receives.
+    pub fn team(subscriptions: &[Vec<Topic>]) -> Vec<InProc> {
+        let chans: Vec<_> = subscriptions.iter().map(|_| unbounded()).collect();
+        let peers: Vec<_> = subscriptions
+            .iter()
+            .zip(&chans)
+            .map(|(s, (tx, _))| (s.clone(), tx.clone()))
+            .collect();
+        chans
+            .into_iter()
+            .map(|(_, rx)| InProc {
+                rx,
+                peers: peers.clone(),
+            })
+            .collect()
+    }
+}
+
+impl Transport for InProc {
+    fn publish(&mut self, topic: Topic, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<(), TransportError> {
+        let mut buf = vec![0u8; len];
+        fill(&mut buf);
+        for (topics, tx) in &self.peers {
+            if topics.contains(&topic) {
+                // A peer that has finished is not an error for the others.
+                let _ = tx.send((topic, buf.clone()));
+            }
+        }
+        Ok(())
+    }
+
+    fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
+        let deadline = Instant::now() + timeout;
+        let first = match self.rx.recv_deadline(deadline) {
+            Ok(m) => m,
+            Err(crossbeam_channel::RecvTimeoutError::Timeout) => return Ok(0),
+            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => return Err(TransportError::Closed),
+        };
+        on(first.0, &first.1);
+        let mut n = 1;
+        while let Ok((topic, msg)) = self.rx.try_recv() {
+            on(topic, &msg);
+            n += 1;
+        }
+        Ok(n)
+    }
+}
