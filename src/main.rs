@@ -27,6 +27,15 @@ enum Command {
     },
     /// A short demonstration of exact fusion and coordinated planning.
     Demo,
+    /// Start a team: the world and N robot processes over iceoryx2 shared memory; run,
+    /// stop them all, and print the report. Teams of 1 to 64 robots (the services are
+    /// sized for the team plus 4 observers).
+    Team(fedaif::runtime::launcher::LaunchArgs),
+    /// Run the world server of a team (started by `fedaif team`, or by hand: see
+    /// scripts/start-team.sh).
+    World(fedaif::runtime::launcher::WorldArgs),
+    /// Run one robot of a team (started by `fedaif team`, or by hand).
+    Robot(fedaif::runtime::launcher::RobotArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -177,6 +186,9 @@ fn run() -> anyhow::Result<ExitCode> {
             testbed: Testbed::Rocksample(args),
         } => rocksample(args)?,
         Command::Demo => fedaif::demo::run(&mut std::io::stdout())?,
+        Command::Team(args) => return fedaif::runtime::launcher::team_main(&args),
+        Command::World(args) => fedaif::runtime::launcher::world_main(&args)?,
+        Command::Robot(args) => fedaif::runtime::launcher::robot_main(&args)?,
     }
     Ok(ExitCode::SUCCESS)
 }

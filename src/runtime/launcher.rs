@@ -1,1 +1,494 @@
-//! `fedaif team`: start the world and N robot processes, wait for them, stop them all.
+//! The process entry points of a team: `fedaif world`, `fedaif robot` and the launcher
+//! `fedaif team`, which starts the world and N robot processes (the same executable,
+//! found with `std::env::current_exe()`), waits for them, and stops them all, on
+//! success, on a failure of any one of them, and on SIGINT or SIGTERM.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use hdrhistogram::Histogram;
+
+use super::iox2::{Iox2, Role, cleanup_dead_nodes};
+use super::protocol::MAX_TEAM;
+use super::world::WorldReport;
+use super::{TeamSpec, run_robot, run_world};
+use crate::experiment::Arm;
+use crate::testbed::rocksample::MAX_SIZE;
+use crate::wire::Encoding;
+
+/// The testbeds a team can run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TestbedName {
+    /// Cooperative RockSample.
+    Rocksample,
+}
+
+/// Value encodings on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EncodingName {
+    /// 8-byte values: exact.
+    F64,
+    /// 4-byte values: the paper's compact blocks.
+    F32,
+}
+
+/// What the world and every robot of a team must agree on (the launcher passes it on).
+#[derive(Debug, Clone, clap::Args)]
+pub struct TeamArgs {
+    /// The testbed.
+    #[arg(long, value_enum, default_value = "rocksample")]
+    pub testbed: TestbedName,
+    /// RockSample map as GRIDxROCKS.
+    #[arg(long, default_value = "7x8")]
+    pub map: String,
+    /// Number of robots (1 to 64).
+    #[arg(long, default_value_t = 3)]
+    pub robots: usize,
+    /// Episodes to run one after the other (trials TRIAL, TRIAL+1, ...).
+    #[arg(long, default_value_t = 1)]
+    pub episodes: u64,
+    /// Master seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Trial index of the first episode.
+    #[arg(long, default_value_t = 0)]
+    pub trial: u64,
+    /// Fusion and planning: FUSION-PLAN with FUSION in NF, CF, CI and PLAN in NP, CP-mean, CP-exact.
+    #[arg(long, default_value = "CF-CP-exact")]
+    pub arm: String,
+    /// Value encoding of the increment blocks (f64 reproduces the in-process run exactly).
+    #[arg(long, value_enum, default_value = "f64")]
+    pub encoding: EncodingName,
+    /// Common prior log-odds.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub prior_logodds: f64,
+    /// Seconds to wait for every process to connect.
+    #[arg(long, default_value_t = 20.0)]
+    pub startup_timeout: f64,
+    /// Seconds a phase may take before a silent process is reported dead.
+    #[arg(long, default_value_t = 10.0)]
+    pub phase_timeout: f64,
+}
+
+impl TeamArgs {
+    /// Validate into a [`TeamSpec`].
+    pub fn spec(&self) -> anyhow::Result<TeamSpec> {
+        let (g, r) = self
+            .map
+            .split_once(['x', 'X'])
+            .with_context(|| format!("--map {:?}: expected GRIDxROCKS, e.g. 7x8", self.map))?;
+        let size: i32 = g
+            .parse()
+            .with_context(|| format!("--map {:?}: bad grid size", self.map))?;
+        let rocks: usize = r
+            .parse()
+            .with_context(|| format!("--map {:?}: bad rock count", self.map))?;
+        if !(2..=MAX_SIZE).contains(&size) || rocks == 0 || rocks > (size as usize).pow(2).min(u16::MAX as usize) {
+            bail!(
+                "--map {:?}: need a grid of 2 to {MAX_SIZE} and 1 rock to one per cell",
+                self.map
+            );
+        }
+        if self.robots == 0 || self.robots > MAX_TEAM {
+            bail!("--robots {}: a team has 1 to {MAX_TEAM} robots", self.robots);
+        }
+        if self.episodes == 0 {
+            bail!("--episodes must be at least 1");
+        }
+        let arm = Arm::parse(&self.arm, None)?;
+        if arm.fusion.is_none() || arm.oracle {
+            bail!(
+                "--arm {}: a team shares beliefs and never sees the truth; Local and Oracle are experiment arms only",
+                self.arm
+            );
+        }
+        for (name, v) in [
+            ("--startup-timeout", self.startup_timeout),
+            ("--phase-timeout", self.phase_timeout),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                bail!("{name} {v}: must be a positive number of seconds");
+            }
+        }
+        if !self.prior_logodds.is_finite() {
+            bail!("--prior-logodds must be finite");
+        }
+        Ok(TeamSpec {
+            size,
+            rocks,
+            robots: self.robots,
+            seed: self.seed,
+            trial: self.trial,
+            episodes: self.episodes,
+            arm,
+            encoding: match self.encoding {
+                EncodingName::F64 => Encoding::F64,
+                EncodingName::F32 => Encoding::F32,
+            },
+            prior_logodds: self.prior_logodds,
+            startup_timeout: Duration::from_secs_f64(self.startup_timeout),
+            phase_timeout: Duration::from_secs_f64(self.phase_timeout),
+        })
+    }
+
+    /// The arguments as they are passed on to the world and robot processes.
+    fn to_args(&self) -> Vec<String> {
+        let enc = match self.encoding {
+            EncodingName::F64 => "f64",
+            EncodingName::F32 => "f32",
+        };
+        [
+            ("--map", self.map.clone()),
+            ("--robots", self.robots.to_string()),
+            ("--episodes", self.episodes.to_string()),
+            ("--seed", self.seed.to_string()),
+            ("--trial", self.trial.to_string()),
+            ("--arm", self.arm.clone()),
+            ("--encoding", enc.to_string()),
+            ("--prior-logodds", self.prior_logodds.to_string()),
+            ("--startup-timeout", self.startup_timeout.to_string()),
+            ("--phase-timeout", self.phase_timeout.to_string()),
+        ]
+        .into_iter()
+        .flat_map(|(k, v)| [k.to_string(), v])
+        .collect()
+    }
+}
+
+/// Where a run writes its results.
+#[derive(Debug, Clone, clap::Args)]
+pub struct OutputArgs {
+    /// Write the per-episode results (rewards, actions, final beliefs) as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Write HdrHistogram interval logs (one file per histogram) into this directory.
+    #[arg(long)]
+    pub hdr_log: Option<PathBuf>,
+}
+
+/// `fedaif world`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct WorldArgs {
+    /// Run identifier: the team's service names carry it.
+    #[arg(long)]
+    pub run: String,
+    #[command(flatten)]
+    /// The team.
+    pub team: TeamArgs,
+    #[command(flatten)]
+    /// Outputs.
+    pub out: OutputArgs,
+}
+
+/// `fedaif robot`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RobotArgs {
+    /// Run identifier: the team's service names carry it.
+    #[arg(long)]
+    pub run: String,
+    /// This robot's id, 0 to robots − 1.
+    #[arg(long)]
+    pub id: usize,
+    #[command(flatten)]
+    /// The team.
+    pub team: TeamArgs,
+}
+
+/// `fedaif team`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LaunchArgs {
+    #[command(flatten)]
+    /// The team.
+    pub team: TeamArgs,
+    #[command(flatten)]
+    /// Outputs.
+    pub out: OutputArgs,
+    /// Run identifier (default: from the launcher's pid and the clock).
+    #[arg(long)]
+    pub run: Option<String>,
+}
+
+fn check_run_id(run: &str) -> anyhow::Result<()> {
+    if run.is_empty() || run.len() > 40 || !run.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+        bail!("--run {run:?}: use 1 to 40 letters, digits, '-' or '_'");
+    }
+    Ok(())
+}
+
+/// Entry point of `fedaif world`: run the world and print its report.
+pub fn world_main(args: &WorldArgs) -> anyhow::Result<()> {
+    check_run_id(&args.run)?;
+    let spec = args.team.spec()?;
+    let mut t = Iox2::open(&args.run, Role::World, spec.robots).context("opening the world's transport")?;
+    let report = run_world(&mut t, &spec)?;
+    drop(t);
+    print_report(&mut std::io::stdout(), &spec, &report)?;
+    if let Some(path) = &args.out.json {
+        write_json(path, &spec, &report).with_context(|| format!("writing {}", path.display()))?;
+    }
+    if let Some(dir) = &args.out.hdr_log {
+        write_hdr_logs(dir, &report).with_context(|| format!("writing interval logs into {}", dir.display()))?;
+    }
+    Ok(())
+}
+
+/// Entry point of `fedaif robot`.
+pub fn robot_main(args: &RobotArgs) -> anyhow::Result<()> {
+    check_run_id(&args.run)?;
+    let spec = args.team.spec()?;
+    if args.id >= spec.robots {
+        bail!("--id {}: the team has robots 0 to {}", args.id, spec.robots - 1);
+    }
+    let mut t = Iox2::open(&args.run, Role::Robot(args.id), spec.robots)
+        .with_context(|| format!("opening robot {}'s transport", args.id))?;
+    let counters = run_robot(&mut t, &spec, args.id)?;
+    if counters.rejected > 0 || counters.rejected_control > 0 {
+        eprintln!(
+            "robot {}: dropped {} invalid blocks and {} invalid control messages",
+            args.id, counters.rejected, counters.rejected_control
+        );
+    }
+    Ok(())
+}
+
+struct Party {
+    name: String,
+    child: Child,
+    status: Option<std::process::ExitStatus>,
+}
+
+fn stop_all(parties: &mut [Party], grace: Duration) {
+    for p in parties.iter_mut().filter(|p| p.status.is_none()) {
+        if let Some(pid) = rustix::process::Pid::from_raw(p.child.id() as i32) {
+            let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+        }
+    }
+    let deadline = Instant::now() + grace;
+    while Instant::now() < deadline && parties.iter().any(|p| p.status.is_none()) {
+        for p in parties.iter_mut().filter(|p| p.status.is_none()) {
+            p.status = p.child.try_wait().ok().flatten();
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for p in parties.iter_mut().filter(|p| p.status.is_none()) {
+        let _ = p.child.kill();
+        p.status = p.child.wait().ok();
+    }
+}
+
+/// Entry point of `fedaif team`: start the world and the robots, wait, stop them all.
+pub fn team_main(args: &LaunchArgs) -> anyhow::Result<ExitCode> {
+    let spec = args.team.spec()?;
+    let run = match &args.run {
+        Some(r) => r.clone(),
+        None => format!(
+            "{}-{}",
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_millis() % 1_000_000_000)
+                .unwrap_or(0)
+        ),
+    };
+    check_run_id(&run)?;
+    let stale = cleanup_dead_nodes().context("cleaning up after earlier crashed runs")?;
+    if stale > 0 {
+        eprintln!("fedaif team: removed {stale} dead iceoryx2 node(s) left by an earlier run");
+    }
+    let exe = std::env::current_exe().context("finding this executable to start the world and the robots")?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing the signal handlers")?;
+    }
+    let team_args = args.team.to_args();
+    let spawn = |name: String, mut cmd: Command| -> anyhow::Result<Party> {
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("starting {name} from {}", exe.display()))?;
+        Ok(Party {
+            name,
+            child,
+            status: None,
+        })
+    };
+    let mut parties = Vec::with_capacity(spec.robots + 1);
+    let mut world = Command::new(&exe);
+    world.arg("world").arg("--run").arg(&run).args(&team_args);
+    if let Some(j) = &args.out.json {
+        world.arg("--json").arg(j);
+    }
+    if let Some(d) = &args.out.hdr_log {
+        world.arg("--hdr-log").arg(d);
+    }
+    parties.push(spawn("the world".into(), world)?);
+    for i in 0..spec.robots {
+        let mut robot = Command::new(&exe);
+        robot
+            .arg("robot")
+            .arg("--run")
+            .arg(&run)
+            .arg("--id")
+            .arg(i.to_string())
+            .args(&team_args);
+        match spawn(format!("robot {i}"), robot) {
+            Ok(p) => parties.push(p),
+            Err(e) => {
+                stop_all(&mut parties, Duration::from_secs(3));
+                return Err(e);
+            }
+        }
+    }
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            eprintln!("fedaif team: stopping on a signal");
+            stop_all(&mut parties, Duration::from_secs(3));
+            let _ = cleanup_dead_nodes();
+            return Ok(ExitCode::from(130));
+        }
+        for p in parties.iter_mut().filter(|p| p.status.is_none()) {
+            p.status = p.child.try_wait().context("waiting for a child process")?;
+        }
+        if let Some(failed) = parties.iter().find(|p| p.status.is_some_and(|s| !s.success())) {
+            let msg = format!(
+                "{} (pid {}) died: {}",
+                failed.name,
+                failed.child.id(),
+                failed.status.expect("has exited")
+            );
+            eprintln!("fedaif team: {msg}; stopping the others");
+            stop_all(&mut parties, Duration::from_secs(3));
+            let _ = cleanup_dead_nodes();
+            bail!("{msg}");
+        }
+        if parties.iter().all(|p| p.status.is_some()) {
+            return Ok(ExitCode::SUCCESS);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn percentiles(h: &Histogram<u64>, scale: f64) -> String {
+    if h.is_empty() {
+        return format!("{:>10} {:>10} {:>10} {:>10} {:>10} {:>8}", "-", "-", "-", "-", "-", 0);
+    }
+    let q = |p: f64| h.value_at_quantile(p) as f64 / scale;
+    format!(
+        "{:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>8}",
+        q(0.5),
+        q(0.9),
+        q(0.99),
+        q(0.999),
+        h.max() as f64 / scale,
+        h.len()
+    )
+}
+
+/// Print the run's report: episodes, latency percentiles, message sizes.
+pub fn print_report(out: &mut dyn Write, spec: &TeamSpec, r: &WorldReport) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "fedaif team: RockSample {}x{}, {} robots, arm {}, {} episode(s), seed {}",
+        spec.size, spec.rocks, spec.robots, spec.arm.name, spec.episodes, spec.seed
+    )?;
+    for e in &r.episodes {
+        writeln!(
+            out,
+            "  trial {:>4}: reward {:>7.2}, {} rounds, KL(central || robot) {:.3e}",
+            e.trial, e.reward, e.rounds, e.kl
+        )?;
+    }
+    writeln!(
+        out,
+        "\nlatency (µs)         {:>10} {:>10} {:>10} {:>10} {:>10} {:>8}",
+        "p50", "p90", "p99", "p99.9", "max", "count"
+    )?;
+    writeln!(out, "  commitment phase   {}", percentiles(&r.hist.commitment, 1e3))?;
+    writeln!(out, "  commitment hop     {}", percentiles(&r.hist.hop, 1e3))?;
+    writeln!(out, "  act phase / step   {}", percentiles(&r.hist.act_step, 1e3))?;
+    writeln!(out, "  fusion phase       {}", percentiles(&r.hist.fusion, 1e3))?;
+    writeln!(out, "\nblocks by kind     count  payload B/block  wire B/block")?;
+    for (kind, k) in &r.kinds {
+        writeln!(
+            out,
+            "  {:<16} {:>6} {:>16.1} {:>13.1}",
+            kind,
+            k.blocks,
+            k.payload as f64 / k.blocks.max(1) as f64,
+            k.wire as f64 / k.blocks.max(1) as f64
+        )?;
+    }
+    let blocks: u64 = r.kinds.values().map(|k| k.blocks).sum();
+    let bytes: u64 = r.kinds.values().map(|k| k.wire).sum();
+    writeln!(
+        out,
+        "  per round: {:.1} blocks, {:.0} bytes on the wire ({} rounds)",
+        blocks as f64 / r.rounds.max(1) as f64,
+        bytes as f64 / r.rounds.max(1) as f64,
+        r.rounds
+    )?;
+    writeln!(
+        out,
+        "  rejected: {} blocks, {} control messages (dropped, no belief changed)",
+        r.rejected_blocks, r.rejected_control
+    )?;
+    writeln!(
+        out,
+        "  wall clock after the handshake: {:.3} s",
+        r.elapsed.as_secs_f64()
+    )
+}
+
+fn write_json(path: &Path, spec: &TeamSpec, r: &WorldReport) -> std::io::Result<()> {
+    let episodes: Vec<serde_json::Value> = r
+        .episodes
+        .iter()
+        .map(|e| {
+            serde_json::json!({
+                "trial": e.trial,
+                "reward": e.reward,
+                "rounds": e.rounds,
+                "kl": e.kl,
+                "final_eta": e.final_eta,
+                "central": e.central,
+                "actions": e.actions.iter().map(|a| a.iter().map(|(t, x)| format!("{t}:{x:?}")).collect::<Vec<_>>()).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
+    let json = serde_json::json!({
+        "seed": spec.seed, "trial": spec.trial, "robots": spec.robots, "arm": spec.arm.name,
+        "rejected_blocks": r.rejected_blocks, "rejected_control": r.rejected_control,
+        "episodes": episodes,
+    });
+    std::fs::write(path, serde_json::to_string_pretty(&json)? + "\n")
+}
+
+fn write_hdr_logs(dir: &Path, r: &WorldReport) -> std::io::Result<()> {
+    use hdrhistogram::serialization::V2Serializer;
+    use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
+    std::fs::create_dir_all(dir)?;
+    let mut all: Vec<(String, &Histogram<u64>)> = vec![
+        ("commitment_ns".into(), &r.hist.commitment),
+        ("hop_ns".into(), &r.hist.hop),
+        ("act_step_ns".into(), &r.hist.act_step),
+        ("fusion_ns".into(), &r.hist.fusion),
+    ];
+    for (k, h) in &r.hist.block_size {
+        all.push((format!("block_bytes_{k}"), h));
+    }
+    for (name, h) in all {
+        let mut file = std::fs::File::create(dir.join(format!("{name}.hlog")))?;
+        let mut ser = V2Serializer::new();
+        let mut w = IntervalLogWriterBuilder::new()
+            .add_comment(&format!("fedaif {name}"))
+            .with_start_time(std::time::SystemTime::now())
+            .begin_log_with(&mut file, &mut ser)?;
+        w.write_histogram(h, Duration::ZERO, r.elapsed, Tag::new(&name))
+            .map_err(|e| std::io::Error::other(format!("{e:?}")))?;
+    }
+    Ok(())
+}
