@@ -15,7 +15,7 @@ use crate::family::FinitePlan;
 use crate::plan::{AnticipatedMessage, Epistemic};
 use crate::rng::{ANY_ROBOT, Purpose, stream};
 use crate::team::rocksample::{Realized, Rover};
-use crate::testbed::rocksample::{Layout, RsConfig, World, model_accuracy};
+use crate::testbed::rocksample::{Action, Layout, RsConfig, World, model_accuracy};
 use crate::wire::{Encoding, block_len, payload_bytes};
 
 /// The centralized posterior log-odds given every reading in the log.
@@ -92,6 +92,8 @@ pub struct RoundTrace {
     pub commitments: Vec<(usize, usize)>,
     /// Each rover's natural parameter after fusion.
     pub eta: Vec<Vec<f64>>,
+    /// The actions taken in the round: (rover, step, action), in step order.
+    pub actions: Vec<(usize, u32, Action)>,
     /// Discounted team reward so far.
     pub reward: f64,
 }
@@ -159,6 +161,7 @@ pub fn run_trial_traced(
         plan_rounds += 1;
 
         // Act for T steps; within a step rovers act in id order.
+        let mut taken = Vec::new();
         for step in 0..cfg.period {
             let t = t0 + step;
             if t >= cfg.horizon {
@@ -169,6 +172,7 @@ pub fn run_trial_traced(
                     continue;
                 }
                 let action = rover.next_action(t);
+                taken.push((i, t, action));
                 let res = world.step(i, t, action);
                 m.episode_steps = f64::from(t + 1);
                 m.reward += cfg.discount.powi(t as i32) * res.reward;
@@ -208,6 +212,7 @@ pub fn run_trial_traced(
             order: if coordinated { order } else { active.clone() },
             commitments,
             eta: rovers.iter().map(|r| r.eta().to_vec()).collect(),
+            actions: taken,
             reward: m.reward,
         });
     }

@@ -46,6 +46,9 @@ pub enum Role {
     World,
     /// Robot `i`.
     Robot(usize),
+    /// An observer of the team's blocks (a tap), which may also publish blocks (tests
+    /// use it to inject hostile ones). Observer `k` of [`EXTRA_TAPS`].
+    Tap(usize),
 }
 
 impl Role {
@@ -53,6 +56,7 @@ impl Role {
         match self {
             Self::World => "world".into(),
             Self::Robot(i) => format!("r{i}"),
+            Self::Tap(k) => format!("tap{k}"),
         }
     }
 }
@@ -118,6 +122,7 @@ impl Iox2 {
         let name = match role {
             Role::World => format!("fedaif-world-{run}"),
             Role::Robot(i) => format!("fedaif-robot{i}-{run}"),
+            Role::Tap(k) => format!("fedaif-tap{k}-{run}"),
         };
         let node = NodeBuilder::new()
             .name(&NodeName::new(&name).map_err(io("node name"))?)
@@ -143,7 +148,7 @@ impl Iox2 {
         };
         let control = service("control", 1, team + EXTRA_TAPS)?;
         let actions = service("actions", team, 1 + EXTRA_TAPS)?;
-        let blocks = service("blocks", team, team + 1 + EXTRA_TAPS)?;
+        let blocks = service("blocks", team + EXTRA_TAPS, team + 1 + EXTRA_TAPS)?;
         let publisher =
             |svc: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>| {
                 svc.publisher_builder()
@@ -180,6 +185,10 @@ impl Iox2 {
                     (Topic::Control, subscriber(&control)?),
                     (Topic::Blocks, subscriber(&blocks)?),
                 ],
+            ),
+            Role::Tap(_) => (
+                vec![(Topic::Blocks, publisher(&blocks)?)],
+                vec![(Topic::Blocks, subscriber(&blocks)?)],
             ),
         };
         let bell_service = |who: &str| {

@@ -1,0 +1,268 @@
+//! The multi-process team: the real `fedaif` executable started as a launcher, a world
+//! and robot processes over iceoryx2. Every test bounds every process it starts with a
+//! deadline, stops what it started, and checks that no iceoryx2 files are left behind.
+//! The tests run one at a time (they compare the shared-memory folders before and after).
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use fedaif::experiment::Arm;
+use fedaif::experiment::rocksample::run_trial_traced;
+use fedaif::testbed::rocksample::RsConfig;
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn exe() -> &'static str {
+    env!("CARGO_BIN_EXE_fedaif")
+}
+
+/// The iceoryx2 files of fedaif: `/dev/shm/fedaif_*` and everything under the iceoryx2
+/// root, except the one global management file iceoryx2 keeps per prefix by design.
+fn iox_files() -> BTreeSet<PathBuf> {
+    fn walk(p: &Path, out: &mut BTreeSet<PathBuf>) {
+        if let Ok(rd) = std::fs::read_dir(p) {
+            for e in rd.flatten() {
+                let path = e.path();
+                if path.is_dir() {
+                    walk(&path, out);
+                } else {
+                    out.insert(path);
+                }
+            }
+        }
+    }
+    let mut out = BTreeSet::new();
+    walk(Path::new("/tmp/iceoryx2"), &mut out);
+    if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+        for e in rd.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if name.starts_with("fedaif_") && !name.ends_with("global_mgmt") {
+                out.insert(e.path());
+            }
+        }
+    }
+    out
+}
+
+/// Wait for `child` up to `limit`; kill it (and fail) if it takes longer.
+fn wait_with_deadline(child: &mut Child, limit: Duration, what: &str) -> ExitStatus {
+    let deadline = Instant::now() + limit;
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{what} did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Pids of the processes whose command line mentions `needle`.
+fn pids_with(needle: &str) -> Vec<i32> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        if let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline")) {
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            if cmd.contains(needle) && cmd.contains(exe()) {
+                out.push(pid);
+            }
+        }
+    }
+    out
+}
+
+fn kill(pid: i32, sig: i32) {
+    let _ = Command::new("kill")
+        .arg(format!("-{sig}"))
+        .arg(pid.to_string())
+        .status();
+}
+
+fn team(run: &str, extra: &[&str]) -> Command {
+    let mut c = Command::new(exe());
+    c.args(["team", "--run", run, "--robots", "3", "--seed", "3", "--trial", "5"])
+        .args(extra);
+    c
+}
+
+#[test]
+fn processes_reproduce_the_in_process_run_and_leave_nothing_behind() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iox_files();
+    let dir = std::env::temp_dir().join(format!("fedaif-eq-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for arm in ["CF-CP-exact", "CF-CP-mean", "NF-NP"] {
+        let json = dir.join(format!("{arm}.json"));
+        let run = format!("eq-{}-{arm}", std::process::id());
+        let mut child = team(
+            &run,
+            &["--episodes", "3", "--arm", arm, "--json", json.to_str().unwrap()],
+        )
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+        let status = wait_with_deadline(&mut child, Duration::from_secs(60), "the team");
+        assert!(status.success(), "{arm}: {status}");
+        let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        assert_eq!(report["rejected_blocks"], 0);
+        let cfg = RsConfig::new(7, 8, 3);
+        let a = Arm::parse(arm, None).unwrap();
+        for ep in report["episodes"].as_array().unwrap() {
+            let trial = ep["trial"].as_u64().unwrap();
+            let mut traces = Vec::new();
+            let m = run_trial_traced(&cfg, 3, trial, &a, &mut |r| traces.push(r.clone()));
+            assert_eq!(ep["reward"].as_f64().unwrap(), m.reward, "{arm} trial {trial}: reward");
+            assert_eq!(ep["rounds"].as_u64().unwrap(), traces.len() as u64);
+            // Actions, robot by robot, in step order.
+            for robot in 0..3 {
+                let want: Vec<String> = traces
+                    .iter()
+                    .flat_map(|r| r.actions.iter())
+                    .filter(|(i, _, _)| *i == robot)
+                    .map(|(_, t, a)| format!("{t}:{a:?}"))
+                    .collect();
+                let got: Vec<String> = ep["actions"][robot]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_str().unwrap().to_string())
+                    .collect();
+                assert_eq!(got, want, "{arm} trial {trial} robot {robot}: actions");
+                let eta = &traces.last().unwrap().eta[robot];
+                for (k, v) in ep["final_eta"][robot].as_array().unwrap().iter().enumerate() {
+                    let v = v.as_f64().unwrap();
+                    assert!(
+                        (v - eta[k]).abs() <= 1e-12 * v.abs().max(1.0),
+                        "{arm} robot {robot}: {v} vs {}",
+                        eta[k]
+                    );
+                }
+            }
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}
+
+#[test]
+fn sigterm_to_the_launcher_stops_every_process() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iox_files();
+    let run = format!("term-{}", std::process::id());
+    let mut child = team(&run, &["--episodes", "100000"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait until the world and the robots are up.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while pids_with(&format!("--run {run}")).len() < 5 {
+        assert!(Instant::now() < deadline, "the team did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    kill(child.id() as i32, 15);
+    let status = wait_with_deadline(&mut child, Duration::from_secs(15), "the launcher after SIGTERM");
+    assert_eq!(status.code(), Some(130), "{status}");
+    assert!(pids_with(&format!("--run {run}")).is_empty(), "processes left running");
+    assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}
+
+#[test]
+fn a_dead_robot_is_reported_and_the_next_run_cleans_up_after_sigkill() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iox_files();
+    let run = format!("kill-{}", std::process::id());
+    let mut child = team(&run, &["--episodes", "100000", "--phase-timeout", "5"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let robot1 = format!("--run {run} --id 1 ");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let pid = loop {
+        if let Some(&p) = pids_with(&robot1).first() {
+            break p;
+        }
+        assert!(Instant::now() < deadline, "robot 1 did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    let killed = Instant::now();
+    kill(pid, 9);
+    let status = wait_with_deadline(&mut child, Duration::from_secs(15), "the launcher after a robot died");
+    let reported_after = killed.elapsed();
+    assert!(!status.success());
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(
+        err.contains("robot 1"),
+        "the launcher's message does not name robot 1: {err}"
+    );
+    assert!(
+        reported_after < Duration::from_secs(5),
+        "reported after {reported_after:?}"
+    );
+    assert!(pids_with(&format!("--run {run}")).is_empty(), "processes left running");
+
+    // Now SIGKILL a whole team, launcher included, so that nothing can clean up.
+    let run2 = format!("crash-{}", std::process::id());
+    let mut crash = team(&run2, &["--episodes", "100000"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while pids_with(&format!("--run {run2}")).len() < 5 {
+        assert!(Instant::now() < deadline, "the team did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    kill(crash.id() as i32, 9);
+    for p in pids_with(&format!("--run {run2}")) {
+        kill(p, 9);
+    }
+    wait_with_deadline(&mut crash, Duration::from_secs(5), "the killed launcher");
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while !pids_with(&format!("--run {run2}")).is_empty() {
+        assert!(Instant::now() < deadline, "killed processes still listed");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_ne!(
+        iox_files(),
+        before,
+        "a SIGKILLed team should leave stale files for the next run to clean"
+    );
+    // The next run starts cleanly, removes the dead nodes, and leaves nothing.
+    let run3 = format!("after-{}", std::process::id());
+    let mut next = team(&run3, &["--episodes", "2"]).stdout(Stdio::null()).spawn().unwrap();
+    let status = wait_with_deadline(&mut next, Duration::from_secs(60), "the run after the crash");
+    assert!(status.success(), "{status}");
+    assert_eq!(iox_files(), before, "stale iceoryx2 files were not cleaned up");
+}
+
+#[test]
+fn bad_arguments_are_refused_with_a_message() {
+    for (args, needle) in [
+        (vec!["team", "--robots", "0"], "--robots"),
+        (vec!["team", "--robots", "65"], "--robots"),
+        (vec!["team", "--arm", "Local"], "Local"),
+        (vec!["team", "--map", "7x"], "--map"),
+        (vec!["robot", "--run", "x", "--id", "7", "--robots", "3"], "--id 7"),
+        (vec!["world", "--run", "bad/run"], "--run"),
+    ] {
+        let out = Command::new(exe()).args(&args).output().unwrap();
+        assert!(!out.status.success(), "{args:?} succeeded");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+}
