@@ -266,3 +266,101 @@ fn bad_arguments_are_refused_with_a_message() {
         assert!(err.contains(needle), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn hostile_blocks_are_dropped_counted_and_change_no_belief() {
+    use fedaif::family::{FamilyKind, SparseVec};
+    use fedaif::runtime::iox2::{Iox2, Role};
+    use fedaif::runtime::{Topic, Transport};
+    use fedaif::wire::{self, BlockKind, BlockMeta, Encoding};
+
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iox_files();
+    let run = format!("hostile-{}", std::process::id());
+    let json = std::env::temp_dir().join(format!("fedaif-hostile-{}.json", std::process::id()));
+    let mut child = team(&run, &["--episodes", "300", "--json", json.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while pids_with(&format!("--run {run}")).len() < 5 {
+        assert!(Instant::now() < deadline, "the team did not start");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let valid = |sender: u16, idx: u32, v: f64| {
+        let meta = BlockMeta {
+            family: FamilyKind::Finite,
+            kind: BlockKind::Realized,
+            encoding: Encoding::F64,
+            sender,
+            round: 0,
+            dim: 8,
+        };
+        wire::encode(&meta, &SparseVec::from_parts(vec![idx], vec![v]).unwrap()).unwrap()
+    };
+    let mut hostile: Vec<Vec<u8>> = Vec::new();
+    hostile.push((0..50u8).map(|i| i.wrapping_mul(37)).collect()); // random bytes
+    let mut b = valid(0, 1, 0.5);
+    b[4] = 2; // version 2
+    hostile.push(b);
+    let mut b = valid(0, 1, 0.5);
+    b[32] = 9; // index 9 of dimension 8
+    hostile.push(b);
+    let mut b = valid(0, 1, 0.5);
+    b[40..48].copy_from_slice(&f64::NAN.to_le_bytes()); // NaN
+    hostile.push(b);
+    hostile.push(valid(99, 1, 0.5)); // unknown sender
+    let injected = hostile.len() as u64;
+    // The tap stays open (and subscribed) until the team is done.
+    let status = {
+        let mut tap = Iox2::open(&run, Role::Tap(0), 3).expect("a tap joins the team");
+        // Wait until the world and the three robots (and this tap) subscribe to the blocks.
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while tap.subscriber_count(Topic::Blocks) < 5 {
+            assert!(Instant::now() < deadline, "the team did not subscribe");
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        for msg in &hostile {
+            tap.publish(Topic::Blocks, msg.len(), &mut |buf| buf.copy_from_slice(msg))
+                .unwrap();
+        }
+        // A subscriber must keep reading (nothing is dropped silently, so a full buffer
+        // would hold the team up): drain while the team runs.
+        let deadline = Instant::now() + Duration::from_secs(120);
+        loop {
+            tap.poll(Duration::from_millis(20), &mut |_, _| {}).unwrap();
+            if let Some(s) = child.try_wait().unwrap() {
+                break s;
+            }
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!("the team did not finish within 120 s");
+            }
+        }
+    };
+    assert!(status.success(), "{status}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    std::fs::remove_file(&json).unwrap();
+    assert_eq!(
+        report["rejected_blocks"].as_u64().unwrap(),
+        injected,
+        "every hostile block is counted once"
+    );
+    // No belief changed: every episode still equals the in-process run.
+    let cfg = RsConfig::new(7, 8, 3);
+    let a = Arm::parse("CF-CP-exact", None).unwrap();
+    for ep in report["episodes"].as_array().unwrap() {
+        let trial = ep["trial"].as_u64().unwrap();
+        let mut last = None;
+        let m = run_trial_traced(&cfg, 3, trial, &a, &mut |r| last = Some(r.clone()));
+        assert_eq!(ep["reward"].as_f64().unwrap(), m.reward);
+        let last = last.unwrap();
+        for robot in 0..3 {
+            for (k, v) in ep["final_eta"][robot].as_array().unwrap().iter().enumerate() {
+                assert_eq!(v.as_f64().unwrap(), last.eta[robot][k], "trial {trial} robot {robot}");
+            }
+        }
+    }
+    assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}

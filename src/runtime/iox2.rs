@@ -96,10 +96,12 @@ pub fn cleanup_dead_nodes() -> Result<usize, TransportError> {
 
 type Pub = Publisher<ipc::Service, [u8], ()>;
 type Sub = Subscriber<ipc::Service, [u8], ()>;
+type Factory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>;
 
 /// One endpoint (the world or a robot) of a team over iceoryx2.
 pub struct Iox2 {
     node: Node<ipc::Service>,
+    services: Vec<(Topic, Factory)>,
     publishers: Vec<(Topic, Pub)>,
     subscribers: Vec<(Topic, Sub)>,
     listener: Listener<ipc::Service>,
@@ -149,25 +151,21 @@ impl Iox2 {
         let control = service("control", 1, team + EXTRA_TAPS)?;
         let actions = service("actions", team, 1 + EXTRA_TAPS)?;
         let blocks = service("blocks", team + EXTRA_TAPS, team + 1 + EXTRA_TAPS)?;
-        let publisher =
-            |svc: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>| {
-                svc.publisher_builder()
-                    .initial_max_slice_len(256)
-                    .allocation_strategy(AllocationStrategy::PowerOfTwo)
-                    .set_backpressure_handler(|i: &BackpressureInfo| {
-                        if i.elapsed_time > DELIVERY_TIMEOUT {
-                            BackpressureAction::DiscardDataAndFail
-                        } else {
-                            BackpressureAction::Retry
-                        }
-                    })
-                    .create()
-                    .map_err(io("creating a publisher"))
-            };
-        let subscriber =
-            |svc: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>| {
-                svc.subscriber_builder().create().map_err(io("creating a subscriber"))
-            };
+        let publisher = |svc: &Factory| {
+            svc.publisher_builder()
+                .initial_max_slice_len(256)
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .set_backpressure_handler(|i: &BackpressureInfo| {
+                    if i.elapsed_time > DELIVERY_TIMEOUT {
+                        BackpressureAction::DiscardDataAndFail
+                    } else {
+                        BackpressureAction::Retry
+                    }
+                })
+                .create()
+                .map_err(io("creating a publisher"))
+        };
+        let subscriber = |svc: &Factory| svc.subscriber_builder().create().map_err(io("creating a subscriber"));
         let (publishers, subscribers) = match role {
             Role::World => (
                 vec![(Topic::Control, publisher(&control)?)],
@@ -216,12 +214,26 @@ impl Iox2 {
         }
         Ok(Self {
             node,
+            services: vec![
+                (Topic::Control, control),
+                (Topic::Actions, actions),
+                (Topic::Blocks, blocks),
+            ],
             publishers,
             subscribers,
             listener,
             bells,
             team,
         })
+    }
+
+    /// Number of subscribers currently connected to `topic`'s service (dead nodes count
+    /// until they are cleaned up).
+    pub fn subscriber_count(&self, topic: Topic) -> usize {
+        self.services
+            .iter()
+            .find(|(t, _)| *t == topic)
+            .map_or(0, |(_, f)| f.dynamic_config().number_of_subscribers())
     }
 
     fn drain(&mut self, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
