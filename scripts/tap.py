@@ -17,6 +17,7 @@ import struct
 import sys
 import time
 
+sys.dont_write_bytecode = True  # leave no __pycache__ in scripts/
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from decode_block import decode_block  # noqa: E402
 

@@ -100,7 +100,9 @@ fn check_line(line: &str) -> Result<(), String> {
         let v = f.strip_prefix(key).ok_or(format!("expected {key}, got {f:?}"))?;
         v.parse().map_err(|e| format!("{key}{v}: {e}"))
     };
-    let (sender, count) = (num("sender=")?, (num("round=")?, num("count=")?).1);
+    let sender = num("sender=")?;
+    let _round = num("round=")?;
+    let count = num("count=")?;
     if sender >= 3 {
         return Err(format!("sender {sender} is not one of the 3 robots"));
     }

@@ -80,6 +80,15 @@ fn pids_with(needle: &str) -> Vec<i32> {
     out
 }
 
+/// Wait until `n` processes of run `run` are up (launcher, world and robots).
+fn wait_for_team(run: &str, n: usize) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while pids_with(&format!("--run {run}")).len() < n {
+        assert!(Instant::now() < deadline, "the team of run {run} did not start");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 fn kill(pid: i32, sig: i32) {
     let _ = Command::new("kill")
         .arg(format!("-{sig}"))
@@ -164,11 +173,7 @@ fn sigterm_to_the_launcher_stops_every_process() {
         .spawn()
         .unwrap();
     // Wait until the world and the robots are up.
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while pids_with(&format!("--run {run}")).len() < 5 {
-        assert!(Instant::now() < deadline, "the team did not start");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_for_team(&run, 5);
     std::thread::sleep(Duration::from_millis(300));
     kill(child.id() as i32, 15);
     let status = wait_with_deadline(&mut child, Duration::from_secs(15), "the launcher after SIGTERM");
@@ -221,11 +226,7 @@ fn a_dead_robot_is_reported_and_the_next_run_cleans_up_after_sigkill() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while pids_with(&format!("--run {run2}")).len() < 5 {
-        assert!(Instant::now() < deadline, "the team did not start");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_for_team(&run2, 5);
     std::thread::sleep(Duration::from_millis(200));
     kill(crash.id() as i32, 9);
     for p in pids_with(&format!("--run {run2}")) {
@@ -282,11 +283,7 @@ fn hostile_blocks_are_dropped_counted_and_change_no_belief() {
         .stdout(Stdio::null())
         .spawn()
         .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while pids_with(&format!("--run {run}")).len() < 5 {
-        assert!(Instant::now() < deadline, "the team did not start");
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    wait_for_team(&run, 5);
     let valid = |sender: u16, idx: u32, v: f64| {
         let meta = BlockMeta {
             family: FamilyKind::Finite,

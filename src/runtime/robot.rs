@@ -121,13 +121,7 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
     let rocks = cfg.rocks as u32;
     let mut inbox = Inbox {
         id: id as u16,
-        schema: Schema {
-            family: FamilyKind::Finite,
-            param_dim: rocks,
-            contexts: 0,
-            unknowns: rocks,
-            resources: rocks,
-        },
+        schema: crate::team::rocksample::schema(cfg.rocks),
         control: VecDeque::new(),
         anticipated: BTreeMap::new(),
         realized: BTreeMap::new(),

@@ -14,7 +14,6 @@ use super::protocol::{ALL_ROBOTS, CONTROL_LEN, Control, ControlKind, monotonic_n
 use super::transport::{Topic, Transport};
 use super::{RuntimeError, TeamSpec};
 use crate::experiment::rocksample::{central_logodds, commit_order, logodds_kl};
-use crate::family::FamilyKind;
 use crate::testbed::rocksample::{Action, Layout, World};
 use crate::wire::{self, BlockKind, Schema};
 
@@ -151,15 +150,8 @@ pub fn run_world(t: &mut dyn Transport, spec: &TeamSpec) -> Result<WorldReport, 
     let n = spec.robots;
     let team = n as u16;
     let layout = Layout::draw(&cfg, spec.seed, spec.trial);
-    let rocks = cfg.rocks as u32;
     let mut w = Watch {
-        schema: Schema {
-            family: FamilyKind::Finite,
-            param_dim: rocks,
-            contexts: 0,
-            unknowns: rocks,
-            resources: rocks,
-        },
+        schema: crate::team::rocksample::schema(cfg.rocks),
         team,
         control: Vec::new(),
         kinds: BTreeMap::new(),

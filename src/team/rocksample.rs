@@ -60,6 +60,19 @@ pub struct Rover {
     sensed: Vec<bool>,
 }
 
+/// The wire schema of a RockSample team with `rocks` rocks: log-odds per rock, readings
+/// per rock, one resource (availability) per rock.
+pub fn schema(rocks: usize) -> crate::wire::Schema {
+    let r = rocks as u32;
+    crate::wire::Schema {
+        family: crate::family::FamilyKind::Finite,
+        param_dim: r,
+        contexts: 0,
+        unknowns: r,
+        resources: r,
+    }
+}
+
 impl Rover {
     /// Rover `id` at `start`, with the common prior, for `arm` (`known` only for the Oracle).
     pub fn new(id: usize, cfg: &RsConfig, rocks: &[Cell], start: Cell, arm: &Arm, known: Option<Vec<bool>>) -> Self {
@@ -142,28 +155,20 @@ impl Rover {
     pub fn plan(&mut self, received: &[AnticipatedMessage<FinitePlan>]) -> Commitment<FinitePlan> {
         let t0 = self.round * self.cfg.period;
         let model = self.model(t0);
-        let c = match self.planning {
-            Planning::Naive => commit(
-                &self.family,
-                &self.eta,
-                &self.rho,
-                self.id,
-                self.round,
-                &model,
-                &[],
-                &self.naive,
-            ),
-            Planning::Coordinated(pcfg) => commit(
-                &self.family,
-                &self.eta,
-                &self.rho,
-                self.id,
-                self.round,
-                &model,
-                received,
-                &pcfg,
-            ),
+        let (received, cfg) = match &self.planning {
+            Planning::Naive => (&[][..], &self.naive),
+            Planning::Coordinated(pcfg) => (received, pcfg),
         };
+        let c = commit(
+            &self.family,
+            &self.eta,
+            &self.rho,
+            self.id,
+            self.round,
+            &model,
+            received,
+            cfg,
+        );
         self.script = model.script(c.candidate.policy).actions.into();
         c
     }
