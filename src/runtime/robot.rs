@@ -82,25 +82,41 @@ impl Inbox {
     }
 }
 
+/// The entries of a block to publish.
+enum Entries<'a> {
+    /// A sparse vector in natural-parameter or resource coordinates.
+    Sparse(&'a SparseVec),
+    /// Planned readings: one (unknown, accuracy) entry per reading.
+    Readings(&'a [Reading]),
+}
+
+/// Encode a block straight into the transport's loaned buffer (no intermediate copy of
+/// the entries) and publish it.
 fn publish_block(
     t: &mut dyn Transport,
     meta: &BlockMeta,
-    idx: &[u16],
-    val: &[f64],
+    entries: Entries<'_>,
     counters: &mut RobotCounters,
 ) -> Result<(), RuntimeError> {
-    let len = wire::block_len(idx.len(), meta.encoding);
+    let count = match &entries {
+        Entries::Sparse(s) => s.nnz(),
+        Entries::Readings(r) => r.len(),
+    };
+    let len = wire::block_len(count, meta.encoding);
     let mut result: Result<usize, WireError> = Ok(0);
     t.publish(Topic::Blocks, len, &mut |buf| {
-        result = wire::encode_entries_into(buf, meta, idx, val)
+        result = match &entries {
+            Entries::Sparse(s) => wire::encode_into(buf, meta, s),
+            Entries::Readings(r) => {
+                let idx: Vec<u16> = r.iter().map(|x| x.unknown as u16).collect();
+                let val: Vec<f64> = r.iter().map(|x| x.accuracy).collect();
+                wire::encode_entries_into(buf, meta, &idx, &val)
+            }
+        }
     })?;
     result.map_err(|e| RuntimeError::Protocol(format!("encoding a {} block: {e}", meta.kind.name())))?;
     counters.sent += 1;
     Ok(())
-}
-
-fn sparse_parts(s: &SparseVec) -> (Vec<u16>, Vec<f64>) {
-    (s.indices().iter().map(|&i| i as u16).collect(), s.values().to_vec())
 }
 
 /// Run robot `id` of the team described by `spec` until the world shuts the team down.
@@ -190,12 +206,10 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
         if msg.kind() == ControlKind::Shutdown {
             // End of an episode: report the belief; exit after the last one.
             let snap = SparseVec::from_dense(rover.eta());
-            let (idx, val) = sparse_parts(&snap);
             publish_block(
                 t,
                 &meta(BlockKind::Snapshot, msg.round, rocks),
-                &idx,
-                &val,
+                Entries::Sparse(&snap),
                 &mut inbox.counters,
             )?;
             send_ctl(t, Control::new(ControlKind::Bye, id as u16, team, msg.round, 0))?;
@@ -255,28 +269,19 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
                 .collect();
             let c = rover.plan(&received);
             if coordinated {
-                let (kind, idx, val) = match &c.message.epistemic {
-                    Some(Epistemic::Plan(p)) => (
-                        BlockKind::PlannedReadings,
-                        p.readings.iter().map(|r| r.unknown as u16).collect(),
-                        p.readings.iter().map(|r| r.accuracy).collect(),
-                    ),
-                    Some(Epistemic::Mean(s)) => {
-                        let (i, v) = sparse_parts(s);
-                        (BlockKind::Anticipated, i, v)
-                    }
-                    None => (BlockKind::Anticipated, Vec::new(), Vec::new()),
+                let empty = SparseVec::new();
+                let (kind, entries) = match &c.message.epistemic {
+                    Some(Epistemic::Plan(p)) => (BlockKind::PlannedReadings, Entries::Readings(&p.readings)),
+                    Some(Epistemic::Mean(s)) => (BlockKind::Anticipated, Entries::Sparse(s)),
+                    None => (BlockKind::Anticipated, Entries::Sparse(&empty)),
                 };
-                let dim = rocks;
-                publish_block(t, &meta(kind, round, dim), &idx, &val, &mut inbox.counters)?;
-                let res = c.message.resource.clone().unwrap_or_default();
-                let (i, v) = sparse_parts(&res);
+                publish_block(t, &meta(kind, round, rocks), entries, &mut inbox.counters)?;
+                let res = c.message.resource.as_ref().unwrap_or(&empty);
                 done.t_send_ns = monotonic_ns();
                 publish_block(
                     t,
                     &meta(BlockKind::ResourceChange, round, rocks),
-                    &i,
-                    &v,
+                    Entries::Sparse(res),
                     &mut inbox.counters,
                 )?;
             }
@@ -306,14 +311,16 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
             }
             // Publish the realized increment and consumption.
             let r = rover.realized();
-            let (i, v) = sparse_parts(&r.increment);
-            publish_block(t, &meta(BlockKind::Realized, round, rocks), &i, &v, &mut inbox.counters)?;
-            let (i, v) = sparse_parts(&r.resource());
+            publish_block(
+                t,
+                &meta(BlockKind::Realized, round, rocks),
+                Entries::Sparse(&r.increment),
+                &mut inbox.counters,
+            )?;
             publish_block(
                 t,
                 &meta(BlockKind::ResourceRealized, round, rocks),
-                &i,
-                &v,
+                Entries::Sparse(&r.resource()),
                 &mut inbox.counters,
             )?;
         }
