@@ -9,6 +9,7 @@
 //! same seed exactly: the same actions, rewards and final natural parameters, because
 //! every robot fuses each round's increments by sender id through its ledger.
 
+pub mod faults;
 pub mod iox2;
 pub mod launcher;
 pub mod protocol;

@@ -1,0 +1,267 @@
+//! Fault injection for soak tests (issue 7): a [`Transport`] wrapper that loses, delays,
+//! duplicates and reorders the increment blocks an endpoint receives, the same for every
+//! transport it wraps (in-process or iceoryx2).
+//!
+//! Faults act per link (sender → this receiver) on the [`Topic::Blocks`] stream; control
+//! messages between the world and the robots pass untouched. Every decision is a
+//! function of the seed, the receiver and the block's identity (sender, round, kind,
+//! and how many times that identity has been seen), not of arrival times, so a failing
+//! soak replays exactly.
+
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+use rand::Rng;
+
+use super::transport::{Topic, Transport, TransportError};
+use crate::rng::{Purpose, stream};
+use crate::wire;
+
+/// What to inject on each link.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FaultConfig {
+    /// Probability that a block is lost.
+    pub drop: f64,
+    /// Probability that a (not lost) block is delayed.
+    pub delay_prob: f64,
+    /// By how many rounds a delayed block is late: it is delivered once a block of a
+    /// round at least this much later has arrived.
+    pub delay_rounds: u32,
+    /// Probability that a (not lost) block is delivered twice.
+    pub dup: f64,
+    /// Whether the blocks delivered by one poll are shuffled.
+    pub reorder: bool,
+    /// Seed of the fault decisions.
+    pub seed: u64,
+}
+
+impl FaultConfig {
+    /// No faults.
+    pub fn none() -> Self {
+        Self {
+            drop: 0.0,
+            delay_prob: 0.0,
+            delay_rounds: 0,
+            dup: 0.0,
+            reorder: false,
+            seed: 0,
+        }
+    }
+}
+
+/// What the injector did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct FaultStats {
+    /// Blocks seen.
+    pub seen: u64,
+    /// Blocks lost.
+    pub dropped: u64,
+    /// Blocks delayed.
+    pub delayed: u64,
+    /// Extra copies delivered.
+    pub duplicated: u64,
+    /// Polls whose blocks were shuffled.
+    pub reordered: u64,
+}
+
+/// A transport whose incoming blocks suffer the configured faults.
+#[derive(Debug)]
+pub struct Faulty<T> {
+    inner: T,
+    cfg: FaultConfig,
+    receiver: u32,
+    copies: BTreeMap<(u16, u32, u8), u32>,
+    held: Vec<(u32, Vec<u8>)>,
+    latest_round: u32,
+    stats: FaultStats,
+}
+
+impl<T: Transport> Faulty<T> {
+    /// Wrap `inner`, the endpoint of `receiver` (its id within the team; the world may
+    /// use any id not taken by a robot).
+    pub fn new(inner: T, receiver: u32, cfg: FaultConfig) -> Self {
+        Self {
+            inner,
+            cfg,
+            receiver,
+            copies: BTreeMap::new(),
+            held: Vec::new(),
+            latest_round: 0,
+            stats: FaultStats::default(),
+        }
+    }
+
+    /// What the injector did so far.
+    pub fn stats(&self) -> &FaultStats {
+        &self.stats
+    }
+
+    /// Blocks still held back (delayed and not yet due).
+    pub fn held(&self) -> usize {
+        self.held.len()
+    }
+
+    /// Deliver every block still held back (e.g. once a soak's fault phase is over).
+    pub fn release_all(&mut self) -> Vec<Vec<u8>> {
+        self.held.drain(..).map(|(_, b)| b).collect()
+    }
+
+    /// The fault decisions for one arrival of a block: (lost, delayed, duplicated).
+    fn decide(&mut self, bytes: &[u8]) -> (bool, bool, bool) {
+        // Blocks that do not decode are passed on (and rejected by the receiver).
+        let Ok(view) = wire::decode(bytes) else {
+            return (false, false, false);
+        };
+        let m = view.meta();
+        let copy = self.copies.entry((m.sender, m.round, m.kind.code())).or_insert(0);
+        *copy += 1;
+        let key = (u64::from(m.sender) << 40) ^ (u64::from(m.kind.code()) << 32) ^ u64::from(*copy);
+        let mut rng = stream(self.cfg.seed, key, self.receiver, m.round, Purpose::Faults);
+        let lost = rng.random::<f64>() < self.cfg.drop;
+        let delayed = rng.random::<f64>() < self.cfg.delay_prob && self.cfg.delay_rounds > 0;
+        let duplicated = rng.random::<f64>() < self.cfg.dup;
+        self.latest_round = self.latest_round.max(m.round);
+        (lost, delayed, duplicated)
+    }
+}
+
+impl<T: Transport> Transport for Faulty<T> {
+    fn publish(&mut self, topic: Topic, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<(), TransportError> {
+        self.inner.publish(topic, len, fill)
+    }
+
+    fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
+        let mut batch: Vec<(Topic, Vec<u8>)> = Vec::new();
+        let got = self
+            .inner
+            .poll(timeout, &mut |topic, bytes| batch.push((topic, bytes.to_vec())))?;
+        let mut out: Vec<(Topic, Vec<u8>)> = Vec::with_capacity(batch.len());
+        for (topic, bytes) in batch {
+            if topic != Topic::Blocks {
+                out.push((topic, bytes));
+                continue;
+            }
+            self.stats.seen += 1;
+            let (lost, delayed, duplicated) = self.decide(&bytes);
+            if lost {
+                self.stats.dropped += 1;
+                continue;
+            }
+            if duplicated {
+                self.stats.duplicated += 1;
+                out.push((topic, bytes.clone()));
+            }
+            if delayed {
+                self.stats.delayed += 1;
+                let round = wire::decode(&bytes).map_or(0, |v| v.meta().round);
+                self.held.push((round + self.cfg.delay_rounds, bytes));
+            } else {
+                out.push((topic, bytes));
+            }
+        }
+        // Release what is due.
+        let latest = self.latest_round;
+        let (due, keep): (Vec<_>, Vec<_>) = self.held.drain(..).partition(|(at, _)| *at <= latest);
+        self.held = keep;
+        out.extend(due.into_iter().map(|(_, b)| (Topic::Blocks, b)));
+        if self.cfg.reorder && out.len() > 1 {
+            self.stats.reordered += 1;
+            let mut rng = stream(
+                self.cfg.seed,
+                self.stats.reordered,
+                self.receiver,
+                latest,
+                Purpose::Faults,
+            );
+            // Fisher-Yates over the blocks only; control messages keep their order.
+            let blocks: Vec<usize> = (0..out.len()).filter(|&k| out[k].0 == Topic::Blocks).collect();
+            for i in (1..blocks.len()).rev() {
+                let j = rng.random_range(0..=i);
+                out.swap(blocks[i], blocks[j]);
+            }
+        }
+        let n = out.len();
+        for (topic, bytes) in &out {
+            on(*topic, bytes);
+        }
+        Ok(if got == 0 { 0 } else { n })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::family::{FamilyKind, SparseVec};
+    use crate::runtime::transport::InProc;
+    use crate::wire::{BlockKind, BlockMeta, Encoding};
+
+    fn block(sender: u16, round: u32) -> Vec<u8> {
+        let meta = BlockMeta {
+            family: FamilyKind::Finite,
+            kind: BlockKind::Realized,
+            encoding: Encoding::F64,
+            sender,
+            round,
+            dim: 4,
+        };
+        wire::encode(&meta, &SparseVec::from_parts(vec![1], vec![0.5]).unwrap()).unwrap()
+    }
+
+    /// Send 400 blocks through a faulty link and record what arrives, in order.
+    fn run(cfg: FaultConfig) -> (Vec<(u16, u32)>, FaultStats) {
+        let mut ends = InProc::team(&[vec![], vec![Topic::Blocks]]);
+        let rx = ends.pop().unwrap();
+        let mut tx = ends.pop().unwrap();
+        let mut rx = Faulty::new(rx, 1, cfg);
+        let mut arrived = Vec::new();
+        for round in 0..100u32 {
+            for sender in 0..4u16 {
+                let b = block(sender, round);
+                tx.publish(Topic::Blocks, b.len(), &mut |buf| buf.copy_from_slice(&b))
+                    .unwrap();
+            }
+            rx.poll(Duration::from_millis(50), &mut |_, bytes| {
+                let m = wire::decode(bytes).unwrap().meta();
+                arrived.push((m.sender, m.round));
+            })
+            .unwrap();
+        }
+        for b in rx.release_all() {
+            let m = wire::decode(&b).unwrap().meta();
+            arrived.push((m.sender, m.round));
+        }
+        (arrived, rx.stats().clone())
+    }
+
+    #[test]
+    fn faults_are_seeded_and_replay_exactly() {
+        let cfg = FaultConfig {
+            drop: 0.2,
+            delay_prob: 0.3,
+            delay_rounds: 2,
+            dup: 0.1,
+            reorder: true,
+            seed: 42,
+        };
+        let (a, sa) = run(cfg);
+        let (b, sb) = run(cfg);
+        assert_eq!(a, b, "same seed, same deliveries in the same order");
+        assert_eq!(sa, sb);
+        let (c, _) = run(FaultConfig { seed: 43, ..cfg });
+        assert_ne!(a, c);
+        // Rates near the configured ones (400 blocks).
+        assert!((50..=110).contains(&sa.dropped), "{sa:?}");
+        assert!(sa.delayed > 50 && sa.duplicated > 10, "{sa:?}");
+        assert_eq!(a.len() as u64, sa.seen - sa.dropped + sa.duplicated);
+        // Delayed blocks arrive after blocks of later rounds.
+        assert!(a.windows(2).any(|w| w[1].1 + 1 < w[0].1), "no block arrived late");
+    }
+
+    #[test]
+    fn no_faults_is_the_identity() {
+        let (a, s) = run(FaultConfig::none());
+        let want: Vec<(u16, u32)> = (0..100u32).flat_map(|r| (0..4u16).map(move |s| (s, r))).collect();
+        assert_eq!(a, want);
+        assert_eq!(s.dropped + s.delayed + s.duplicated, 0);
+    }
+}
