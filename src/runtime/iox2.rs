@@ -9,7 +9,8 @@
 //!   place from the received sample.
 //! - **Wake-ups**: every endpoint owns a doorbell event service `fedaif/<run>/bell/<name>`
 //!   and blocks on its listener; a publisher rings the bells of the endpoints the message
-//!   is for, so an idle process uses no CPU.
+//!   is for, so an idle process uses no CPU. Opt-in ([`Iox2::set_spin`]): busy-poll the
+//!   subscribers for a bounded time before blocking (spin-then-block), or only busy-poll.
 //! - **Nothing is dropped silently**: subscriber buffers hold [`BUFFER`] samples, safe
 //!   overflow is off, and a publisher that cannot deliver for [`DELIVERY_TIMEOUT`]
 //!   (a peer stopped reading) fails with an error instead of overwriting.
@@ -108,6 +109,8 @@ pub struct Iox2 {
     /// Doorbells: index 0 the world's, index 1 + i robot i's.
     bells: Vec<Notifier<ipc::Service>>,
     team: usize,
+    /// Busy-poll budget of [`Transport::poll`] before it blocks on the doorbell.
+    spin: Option<Duration>,
 }
 
 impl std::fmt::Debug for Iox2 {
@@ -224,7 +227,22 @@ impl Iox2 {
             listener,
             bells,
             team,
+            spin: None,
         })
+    }
+
+    /// How [`Transport::poll`] waits. `None` (the default): block on the doorbell at once.
+    /// `Some(d)`: busy-poll the subscribers for up to `d` (bounded by the poll's timeout)
+    /// before blocking on the doorbell, trading CPU for the kernel wake-up's latency;
+    /// `Some(Duration::MAX)` only busy-polls (a core per waiting process: keep the
+    /// spinning processes to fewer than the cores).
+    pub fn set_spin(&mut self, spin: Option<Duration>) {
+        self.spin = spin;
+    }
+
+    /// The busy-poll budget set by [`Iox2::set_spin`].
+    pub fn spin(&self) -> Option<Duration> {
+        self.spin
     }
 
     /// Number of subscribers currently connected to `topic`'s service (dead nodes count
@@ -277,7 +295,28 @@ impl Transport for Iox2 {
 
     fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
         self.check_signal()?;
-        let deadline = Instant::now() + timeout;
+        let start = Instant::now();
+        let deadline = start + timeout;
+        if let Some(spin) = self.spin {
+            // Busy-poll without touching the doorbell: a ring left pending costs at most
+            // one spurious wake-up of the blocking loop below, which consumes it first.
+            let until = start.checked_add(spin).map_or(deadline, |u| u.min(deadline));
+            let mut spins = 0u32;
+            loop {
+                let n = self.drain(on)?;
+                if n > 0 {
+                    return Ok(n);
+                }
+                if Instant::now() >= until {
+                    break;
+                }
+                spins = spins.wrapping_add(1);
+                if spins % 1024 == 0 {
+                    self.check_signal()?;
+                }
+                std::hint::spin_loop();
+            }
+        }
         loop {
             // Consume the doorbell first, then drain: a ring after the drain is not lost.
             self.listener.try_wait(|_| {}).map_err(io("reading the doorbell"))?;

@@ -1,0 +1,104 @@
+//! The commitment round with no-op planning: n robot processes over the fedaif [`Iox2`]
+//! transport (a team of n); robot 0 publishes its block, robot i publishes as soon as it
+//! has robot i − 1's block of the round, and robot 0 starts the next round when it has
+//! robot n − 1's. Every robot timestamps (monotonic clock, shared by the host's processes)
+//! the moment it could plan: robot 0 when it publishes, robot i when it received i − 1's
+//! block. The chain latency of a round is robot n − 1's time minus robot 0's (n − 1 hops).
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Result, bail};
+use fedaif::runtime::{Topic, Transport};
+use fedaif::wire;
+use serde::{Deserialize, Serialize};
+
+use super::common::{self, STOP, entries, meta, now_ns};
+use super::hop::{fedaif_linger, fedaif_open, fedaif_recv};
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ChainParams {
+    pub run: String,
+    pub n: usize,
+    pub id: usize,
+    pub warmup: usize,
+    pub rounds: usize,
+    pub max_secs: f64,
+    /// Entries of each robot's block.
+    pub entries: usize,
+    pub out: PathBuf,
+}
+
+/// Per measured round: robot 0's publish time, or robot i's receipt of i − 1's block (ns).
+#[derive(Debug, Clone, Serialize, Deserialize, Default)]
+pub struct ChainResult {
+    pub t_ns: Vec<u64>,
+}
+
+fn send(t: &mut dyn Transport, sender: u16, round: u32, idx: &[u16], val: &[f64]) -> Result<()> {
+    let m = meta(sender, round);
+    let len = wire::block_len(idx.len(), common::ENCODING);
+    let mut r = Ok(0);
+    t.publish(Topic::Blocks, len, &mut |buf| {
+        r = wire::encode_entries_into(buf, &m, idx, val)
+    })?;
+    r?;
+    Ok(())
+}
+
+pub fn robot(p: ChainParams) -> Result<()> {
+    let mut t = fedaif_open(&p.run, p.id, p.n, p.n, None)?;
+    let (idx, val) = entries(p.entries);
+    let me = p.id as u16;
+    let last = (p.n - 1) as u16;
+    let mut out = ChainResult::default();
+    let answer = Duration::from_secs(10);
+    if p.id == 0 {
+        let started = Instant::now();
+        let mut round = 0u32;
+        loop {
+            round += 1;
+            let first = round == 1;
+            let t0 = now_ns();
+            send(&mut t, me, round, &idx, &val)?;
+            let patience = if first { Duration::from_millis(200) } else { answer };
+            let give_up = Instant::now() + super::hop::SETUP;
+            loop {
+                match fedaif_recv(&mut t, Instant::now() + patience, &|s, r| s == last && r == round)? {
+                    Some(_) => break,
+                    None if first && Instant::now() < give_up => send(&mut t, me, round, &idx, &val)?,
+                    None => bail!("chain: robot 0 got no block of round {round} from robot {last}"),
+                }
+            }
+            if round as usize > p.warmup {
+                out.t_ns.push(t0);
+            }
+            let measured = out.t_ns.len();
+            if measured >= p.rounds || (measured >= 10 && started.elapsed().as_secs_f64() > p.max_secs) {
+                break;
+            }
+        }
+        send(&mut t, me, STOP, &idx, &val)?;
+        fedaif_linger(&mut t, 1);
+    } else {
+        let prev = me - 1;
+        let mut done = 0u32;
+        loop {
+            let want = |s: u16, r: u32| (s == prev && r > done) || (s == 0 && r == STOP);
+            let Some((s, round, _)) = fedaif_recv(&mut t, Instant::now() + answer, &want)? else {
+                bail!("chain: robot {me} got nothing from robot {prev}");
+            };
+            let t1 = now_ns();
+            if s == 0 && round == STOP {
+                break;
+            }
+            // Robot 0's repeats of round 1 are answered once.
+            done = round;
+            send(&mut t, me, round, &idx, &val)?;
+            if round as usize > p.warmup {
+                out.t_ns.push(t1);
+            }
+        }
+    }
+    common::write_result(&p.out, &out)
+}
