@@ -565,6 +565,29 @@ impl EntryChecker {
     }
 }
 
+/// Whether every entry passes the checks of [`EntryChecker`], accumulated without early
+/// exits or error values so that the loop stays tight; when it fails, [`EntryChecker`]
+/// runs again to name the first offending entry. `entries` are wire values.
+fn entries_ok<I: Iterator<Item = (u32, f64)>>(meta: &BlockMeta, entries: I) -> bool {
+    let dim = i64::from(meta.dim);
+    let repeats = meta.kind.allows_repeats();
+    let rule = value_rule(meta.family, meta.kind);
+    let mut ok = true;
+    let mut prev: i64 = -1;
+    for (index, value) in entries {
+        let i = i64::from(index);
+        ok &= i < dim && (i > prev || (repeats && i == prev));
+        prev = i;
+        ok &= value.is_finite();
+        ok &= match rule {
+            ValueRule::Free => true,
+            ValueRule::Count => value >= 0.0,
+            ValueRule::Accuracy => value > 0.0 && value < 1.0,
+        };
+    }
+    ok
+}
+
 /// Checks on the metadata alone: dimension, kind for family, count.
 fn check_meta(meta: &BlockMeta, count: usize) -> Result<(), WireError> {
     if !meta.kind.allowed_for(meta.family) {
@@ -611,13 +634,20 @@ where
     if buf.len() != needed {
         return Err(WireError::BufferSize { needed, got: buf.len() });
     }
-    let mut checker = EntryChecker::new(meta);
-    for (position, (index, value)) in entries.clone().enumerate() {
-        if index > u32::from(u16::MAX) {
-            return Err(WireError::IndexTooLarge { position, index });
+    let on_wire = |(index, value): (u32, f64)| match meta.encoding {
+        Encoding::F64 => (index, value),
+        Encoding::F32 => (index, f64::from(value as f32)),
+    };
+    let fits = entries.clone().all(|(index, _)| index <= u32::from(u16::MAX));
+    if !(fits && entries_ok(meta, entries.clone().map(on_wire))) {
+        let mut checker = EntryChecker::new(meta);
+        for (position, (index, value)) in entries.clone().enumerate() {
+            if index > u32::from(u16::MAX) {
+                return Err(WireError::IndexTooLarge { position, index });
+            }
+            let v = wire_value(meta.encoding, position, value)?;
+            checker.check(position, index, v)?;
         }
-        let v = wire_value(meta.encoding, position, value)?;
-        checker.check(position, index, v)?;
     }
 
     let header = BlockHeader {
@@ -751,11 +781,59 @@ fn parse_header(buf: &[u8]) -> Result<BlockView<'_>, WireError> {
 
 impl<'a> BlockView<'a> {
     fn check_entries(self) -> Result<Self, WireError> {
+        if self.entries_ok_bulk() {
+            return Ok(self);
+        }
         let mut checker = EntryChecker::new(&self.meta);
         for (position, (index, value)) in self.iter().enumerate() {
             checker.check(position, index, value)?;
         }
         Ok(self)
+    }
+
+    /// [`entries_ok`] over the raw index and value bytes in two separate branch-free
+    /// loops, which the compiler can vectorize: the common case of a valid block costs
+    /// little more than reading it once.
+    fn entries_ok_bulk(&self) -> bool {
+        let m = &self.meta;
+        let voff = values_offset(self.count);
+        let (Some(idx), Some(val)) = (
+            self.buf.get(HEADER_LEN..HEADER_LEN + 2 * self.count),
+            self.buf.get(voff..),
+        ) else {
+            return false;
+        };
+        let dim = m.dim;
+        let repeats = m.kind.allows_repeats();
+        let mut ok = true;
+        let mut prev: i32 = -1;
+        for c in idx.chunks_exact(2) {
+            let i = i32::from(u16::from_le_bytes([c[0], c[1]]));
+            ok &= (i as u32) < dim && (i > prev || (repeats && i == prev));
+            prev = i;
+        }
+        let rule = value_rule(m.family, m.kind);
+        let check = |v: f64| {
+            v.is_finite()
+                && match rule {
+                    ValueRule::Free => true,
+                    ValueRule::Count => v >= 0.0,
+                    ValueRule::Accuracy => v > 0.0 && v < 1.0,
+                }
+        };
+        match m.encoding {
+            Encoding::F64 => {
+                for c in val.chunks_exact(8) {
+                    ok &= check(f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]));
+                }
+            }
+            Encoding::F32 => {
+                for c in val.chunks_exact(4) {
+                    ok &= check(f64::from(f32::from_le_bytes([c[0], c[1], c[2], c[3]])));
+                }
+            }
+        }
+        ok
     }
 
     /// The header fields chosen by the sender.

@@ -111,6 +111,10 @@ pub struct Iox2 {
     team: usize,
     /// Busy-poll budget of [`Transport::poll`] before it blocks on the doorbell.
     spin: Option<Duration>,
+    /// This endpoint's own doorbell (index into `bells`), which it never rings.
+    own_bell: Option<usize>,
+    /// Ids of this endpoint's publishers, whose samples it skips on receipt.
+    own_publishers: Vec<iceoryx2::identifiers::UniquePublisherId>,
 }
 
 impl std::fmt::Debug for Iox2 {
@@ -202,6 +206,7 @@ impl Iox2 {
                 .open_or_create()
                 .map_err(io("opening a doorbell service"))
         };
+        let own_publishers = publishers.iter().map(|(_, p)| p.id()).collect();
         let listener = bell_service(&role.bell())?
             .listener_builder()
             .create()
@@ -228,6 +233,12 @@ impl Iox2 {
             bells,
             team,
             spin: None,
+            own_bell: match role {
+                Role::World => Some(0),
+                Role::Robot(i) => Some(1 + i),
+                Role::Tap(_) => None,
+            },
+            own_publishers,
         })
     }
 
@@ -258,6 +269,10 @@ impl Iox2 {
         let mut n = 0;
         for (topic, sub) in &self.subscribers {
             while let Some(sample) = sub.receive().map_err(io("receiving a sample"))? {
+                // An endpoint never receives its own messages.
+                if self.own_publishers.contains(&sample.origin()) {
+                    continue;
+                }
                 on(*topic, sample.payload());
                 n += 1;
             }
@@ -281,10 +296,24 @@ impl Transport for Iox2 {
             .find(|(t, _)| *t == topic)
             .map(|(_, p)| p)
             .ok_or_else(|| TransportError::Io(format!("this endpoint does not publish on {topic:?}")))?;
-        let mut sample = publisher.loan_slice(len).map_err(io("loaning a sample"))?;
-        fill(sample.payload_mut());
+        let mut sample = publisher.loan_slice_uninit(len).map_err(io("loaning a sample"))?;
+        let payload = sample.payload_mut();
+        // SAFETY: the loan is `len` bytes of a POSIX shared-memory segment mapped into this
+        // process; mapped memory always holds defined bytes (zero when the segment was
+        // created, an earlier sample's bytes afterwards), so viewing it as `[u8]` reads
+        // nothing undefined. `fill` writes every byte of the message before it is sent.
+        let bytes = unsafe { std::slice::from_raw_parts_mut(payload.as_mut_ptr().cast::<u8>(), payload.len()) };
+        fill(bytes);
+        // SAFETY: every byte was written by `fill` above (and was defined before).
+        let sample = unsafe { sample.assume_init() };
         sample.send().map_err(io("sending a sample"))?;
-        let ring = |k: usize| self.bells[k].notify().map(|_| ()).map_err(io("ringing a doorbell"));
+        let me = self.own_bell;
+        let ring = |k: usize| {
+            if Some(k) == me {
+                return Ok(());
+            }
+            self.bells[k].notify().map(|_| ()).map_err(io("ringing a doorbell"))
+        };
         match topic {
             Topic::Actions => ring(0)?,
             Topic::Control => (1..=self.team).try_for_each(ring)?,

@@ -36,7 +36,8 @@ pub enum TransportError {
 
 /// One endpoint of a team's transport.
 pub trait Transport {
-    /// Publish a message of `len` bytes on `topic`; `fill` writes it in place.
+    /// Publish a message of `len` bytes on `topic`; `fill` writes it in place (every
+    /// byte). The publishing endpoint does not receive its own message.
     fn publish(&mut self, topic: Topic, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<(), TransportError>;
 
     /// Wait up to `timeout` for messages on the endpoint's topics and hand each to `on`
@@ -45,10 +46,10 @@ pub trait Transport {
 }
 
 /// The in-process transport: every endpoint gets its own queue; a publish copies the
-/// message to each endpoint subscribed to its topic (including the publisher's own,
-/// as a shared-memory subscriber would).
+/// message to each other endpoint subscribed to its topic.
 #[derive(Debug)]
 pub struct InProc {
+    me: usize,
     rx: Receiver<Message>,
     peers: Vec<(Vec<Topic>, Sender<Message>)>,
 }
@@ -67,7 +68,9 @@ impl InProc {
             .collect();
         chans
             .into_iter()
-            .map(|(_, rx)| InProc {
+            .enumerate()
+            .map(|(me, (_, rx))| InProc {
+                me,
                 rx,
                 peers: peers.clone(),
             })
@@ -79,8 +82,8 @@ impl Transport for InProc {
     fn publish(&mut self, topic: Topic, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<(), TransportError> {
         let mut buf = vec![0u8; len];
         fill(&mut buf);
-        for (topics, tx) in &self.peers {
-            if topics.contains(&topic) {
+        for (k, (topics, tx)) in self.peers.iter().enumerate() {
+            if k != self.me && topics.contains(&topic) {
                 // A peer that has finished is not an error for the others.
                 let _ = tx.send((topic, buf.clone()));
             }
