@@ -9,12 +9,10 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
-use fedaif::runtime::{Topic, Transport};
-use fedaif::wire;
 use serde::{Deserialize, Serialize};
 
-use super::common::{self, STOP, entries, meta, now_ns};
-use super::hop::{fedaif_linger, fedaif_open, fedaif_recv};
+use super::common::{self, STOP, entries, now_ns};
+use super::hop::{fedaif_linger, fedaif_open, fedaif_recv, fedaif_send};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ChainParams {
@@ -35,17 +33,6 @@ pub struct ChainResult {
     pub t_ns: Vec<u64>,
 }
 
-fn send(t: &mut dyn Transport, sender: u16, round: u32, idx: &[u16], val: &[f64]) -> Result<()> {
-    let m = meta(sender, round);
-    let len = wire::block_len(idx.len(), common::ENCODING);
-    let mut r = Ok(0);
-    t.publish(Topic::Blocks, len, &mut |buf| {
-        r = wire::encode_entries_into(buf, &m, idx, val)
-    })?;
-    r?;
-    Ok(())
-}
-
 pub fn robot(p: ChainParams) -> Result<()> {
     let mut t = fedaif_open(&p.run, p.id, p.n, p.n, None)?;
     let (idx, val) = entries(p.entries);
@@ -60,13 +47,13 @@ pub fn robot(p: ChainParams) -> Result<()> {
             round += 1;
             let first = round == 1;
             let t0 = now_ns();
-            send(&mut t, me, round, &idx, &val)?;
+            fedaif_send(&mut t, me, round, &idx, &val)?;
             let patience = if first { Duration::from_millis(200) } else { answer };
             let give_up = Instant::now() + super::hop::SETUP;
             loop {
                 match fedaif_recv(&mut t, Instant::now() + patience, &|s, r| s == last && r == round)? {
                     Some(_) => break,
-                    None if first && Instant::now() < give_up => send(&mut t, me, round, &idx, &val)?,
+                    None if first && Instant::now() < give_up => fedaif_send(&mut t, me, round, &idx, &val)?,
                     None => bail!("chain: robot 0 got no block of round {round} from robot {last}"),
                 }
             }
@@ -78,7 +65,7 @@ pub fn robot(p: ChainParams) -> Result<()> {
                 break;
             }
         }
-        send(&mut t, me, STOP, &idx, &val)?;
+        fedaif_send(&mut t, me, STOP, &idx, &val)?;
         fedaif_linger(&mut t, 1);
     } else {
         let prev = me - 1;
@@ -94,7 +81,7 @@ pub fn robot(p: ChainParams) -> Result<()> {
             }
             // Robot 0's repeats of round 1 are answered once.
             done = round;
-            send(&mut t, me, round, &idx, &val)?;
+            fedaif_send(&mut t, me, round, &idx, &val)?;
             if round as usize > p.warmup {
                 out.t_ns.push(t1);
             }

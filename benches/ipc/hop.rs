@@ -126,7 +126,8 @@ fn measure(p: &HopParams, mut exchange: impl FnMut(usize, u32, bool) -> Result<(
 
 // ---------------------------------------------------------------- fedaif
 
-fn fedaif_send(t: &mut Iox2, sender: u16, round: u32, idx: &[u16], val: &[f64]) -> Result<()> {
+/// Encode a block in place into the transport's loan and publish it.
+pub fn fedaif_send(t: &mut dyn Transport, sender: u16, round: u32, idx: &[u16], val: &[f64]) -> Result<()> {
     let m = meta(sender, round);
     let len = wire::block_len(idx.len(), common::ENCODING);
     let mut r = Ok(0);
