@@ -565,27 +565,13 @@ impl EntryChecker {
     }
 }
 
-/// Whether every entry passes the checks of [`EntryChecker`], accumulated without early
-/// exits or error values so that the loop stays tight; when it fails, [`EntryChecker`]
-/// runs again to name the first offending entry. `entries` are wire values.
-fn entries_ok<I: Iterator<Item = (u32, f64)>>(meta: &BlockMeta, entries: I) -> bool {
-    let dim = i64::from(meta.dim);
-    let repeats = meta.kind.allows_repeats();
-    let rule = value_rule(meta.family, meta.kind);
-    let mut ok = true;
-    let mut prev: i64 = -1;
-    for (index, value) in entries {
-        let i = i64::from(index);
-        ok &= i < dim && (i > prev || (repeats && i == prev));
-        prev = i;
-        ok &= value.is_finite();
-        ok &= match rule {
-            ValueRule::Free => true,
-            ValueRule::Count => value >= 0.0,
-            ValueRule::Accuracy => value > 0.0 && value < 1.0,
-        };
+/// Whether every value is finite and obeys `rule`, folded without early exits.
+fn check_values<I: Iterator<Item = f64>>(values: I, rule: ValueRule) -> bool {
+    match rule {
+        ValueRule::Free => values.fold(true, |ok, v| ok & v.is_finite()),
+        ValueRule::Count => values.fold(true, |ok, v| ok & v.is_finite() & (v >= 0.0)),
+        ValueRule::Accuracy => values.fold(true, |ok, v| ok & (v > 0.0) & (v < 1.0)),
     }
-    ok
 }
 
 /// Checks on the metadata alone: dimension, kind for family, count.
@@ -638,8 +624,21 @@ where
         Encoding::F64 => (index, value),
         Encoding::F32 => (index, f64::from(value as f32)),
     };
-    let fits = entries.clone().all(|(index, _)| index <= u32::from(u16::MAX));
-    if !(fits && entries_ok(meta, entries.clone().map(on_wire))) {
+    // The common case, checked in branch-free passes; the exact error comes from the
+    // entry-by-entry check below.
+    let limit = meta.dim.min(MAX_DIM);
+    let in_range = entries.clone().fold(true, |ok, (index, _)| ok & (index < limit));
+    let pairs = entries.clone().zip(entries.clone().skip(1));
+    let ordered = if meta.kind.allows_repeats() {
+        pairs.fold(true, |ok, ((a, _), (b, _))| ok & (b >= a))
+    } else {
+        pairs.fold(true, |ok, ((a, _), (b, _))| ok & (b > a))
+    };
+    let values = check_values(
+        entries.clone().map(|e| on_wire(e).1),
+        value_rule(meta.family, meta.kind),
+    );
+    if !(in_range && ordered && values) {
         let mut checker = EntryChecker::new(meta);
         for (position, (index, value)) in entries.clone().enumerate() {
             if index > u32::from(u16::MAX) {
@@ -791,9 +790,10 @@ impl<'a> BlockView<'a> {
         Ok(self)
     }
 
-    /// [`entries_ok`] over the raw index and value bytes in two separate branch-free
-    /// loops, which the compiler can vectorize: the common case of a valid block costs
-    /// little more than reading it once.
+    /// Whether every entry passes the checks of [`EntryChecker`], computed over the raw
+    /// index and value bytes in branch-free passes without loop-carried state, which the
+    /// compiler can vectorize: a valid block costs little more than reading it once. When
+    /// it fails, [`EntryChecker`] runs to name the first offending entry.
     fn entries_ok_bulk(&self) -> bool {
         let m = &self.meta;
         let voff = values_offset(self.count);
@@ -803,37 +803,33 @@ impl<'a> BlockView<'a> {
         ) else {
             return false;
         };
+        let index = |c: &[u8]| u32::from(u16::from_le_bytes([c[0], c[1]]));
+        // Every index in range; each index above (or, where repeats are allowed, not
+        // below) the one before: adjacent pairs, no loop-carried state.
         let dim = m.dim;
-        let repeats = m.kind.allows_repeats();
-        let mut ok = true;
-        let mut prev: i32 = -1;
-        for c in idx.chunks_exact(2) {
-            let i = i32::from(u16::from_le_bytes([c[0], c[1]]));
-            ok &= (i as u32) < dim && (i > prev || (repeats && i == prev));
-            prev = i;
-        }
-        let rule = value_rule(m.family, m.kind);
-        let check = |v: f64| {
-            v.is_finite()
-                && match rule {
-                    ValueRule::Free => true,
-                    ValueRule::Count => v >= 0.0,
-                    ValueRule::Accuracy => v > 0.0 && v < 1.0,
-                }
+        let in_range = idx.chunks_exact(2).fold(true, |ok, c| ok & (index(c) < dim));
+        let pairs = idx
+            .chunks_exact(2)
+            .zip(idx.get(2..).unwrap_or_default().chunks_exact(2));
+        let ordered = if m.kind.allows_repeats() {
+            pairs.fold(true, |ok, (a, b)| ok & (index(b) >= index(a)))
+        } else {
+            pairs.fold(true, |ok, (a, b)| ok & (index(b) > index(a)))
         };
-        match m.encoding {
-            Encoding::F64 => {
-                for c in val.chunks_exact(8) {
-                    ok &= check(f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]));
-                }
-            }
-            Encoding::F32 => {
-                for c in val.chunks_exact(4) {
-                    ok &= check(f64::from(f32::from_le_bytes([c[0], c[1], c[2], c[3]])));
-                }
-            }
-        }
-        ok
+        let rule = value_rule(m.family, m.kind);
+        let values = match m.encoding {
+            Encoding::F64 => check_values(
+                val.chunks_exact(8)
+                    .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0xff; 8]))),
+                rule,
+            ),
+            Encoding::F32 => check_values(
+                val.chunks_exact(4)
+                    .map(|c| f64::from(f32::from_le_bytes(c.try_into().unwrap_or([0xff; 4])))),
+                rule,
+            ),
+        };
+        in_range & ordered & values
     }
 
     /// The header fields chosen by the sender.
@@ -935,6 +931,65 @@ pub fn decode_for<'a>(buf: &'a [u8], schema: &Schema) -> Result<BlockView<'a>, W
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(4096))]
+        /// The branch-free fast path accepts exactly the blocks the entry-by-entry checker
+        /// accepts, for every kind, family and encoding, on arbitrary entry bytes.
+        #[test]
+        fn fast_validation_agrees_with_the_exact_checker(
+            kind in 1u8..=7,
+            family in 1u8..=3,
+            f32_values in proptest::bool::ANY,
+            dim in 0u32..40,
+            mut entries in proptest::collection::vec(
+                (
+                    0u16..48,
+                    proptest::prop_oneof![
+                        4 => 0.01f64..0.99,
+                        1 => proptest::num::f64::ANY,
+                        1 => proptest::sample::select(vec![0.0, -0.0, 1.0, -1.0, f64::NAN, f64::INFINITY, 1e39]),
+                    ],
+                ),
+                0..12,
+            ),
+            sorted in 0u8..4,
+        ) {
+            // Indices mostly in range; mostly ordered (strictly, or with repeats).
+            for e in &mut entries {
+                e.0 %= dim as u16 + 2;
+            }
+            if sorted > 0 {
+                entries.sort_by_key(|e| e.0);
+            }
+            if sorted > 1 {
+                entries.dedup_by_key(|e| e.0);
+            }
+            let (Some(kind), Some(family)) = (BlockKind::from_code(kind), FamilyKind::from_code(family)) else {
+                return Ok(());
+            };
+            let encoding = if f32_values { Encoding::F32 } else { Encoding::F64 };
+            let meta = BlockMeta { family, kind, encoding, sender: 0, round: 0, dim };
+            let count = entries.len();
+            let mut buf = vec![0u8; block_len(count, encoding)];
+            buf[..HEADER_LEN].copy_from_slice(bytemuck::bytes_of(&BlockHeader {
+                magic: MAGIC, version: VERSION, family: family as u8, kind: kind.code(),
+                encoding: encoding.code(), flags: 0, sender: 0, round: 0, dim, count: count as u32, reserved: [0; 8],
+            }));
+            let voff = values_offset(count);
+            for (k, (i, v)) in entries.iter().enumerate() {
+                buf[HEADER_LEN + 2 * k..HEADER_LEN + 2 * k + 2].copy_from_slice(&i.to_le_bytes());
+                match encoding {
+                    Encoding::F64 => buf[voff + 8 * k..voff + 8 * k + 8].copy_from_slice(&v.to_le_bytes()),
+                    Encoding::F32 => buf[voff + 4 * k..voff + 4 * k + 4].copy_from_slice(&(*v as f32).to_le_bytes()),
+                }
+            }
+            let Ok(view) = parse_header(&buf) else { return Ok(()); };
+            let mut checker = EntryChecker::new(&view.meta);
+            let exact = view.iter().enumerate().all(|(p, (i, v))| checker.check(p, i, v).is_ok());
+            proptest::prop_assert_eq!(view.entries_ok_bulk(), exact);
+        }
+    }
 
     fn meta(family: FamilyKind, kind: BlockKind, encoding: Encoding, dim: u32) -> BlockMeta {
         BlockMeta {
