@@ -969,7 +969,6 @@ mod tests {
                 return Ok(());
             };
             let encoding = if f32_values { Encoding::F32 } else { Encoding::F64 };
-            let meta = BlockMeta { family, kind, encoding, sender: 0, round: 0, dim };
             let count = entries.len();
             let mut buf = vec![0u8; block_len(count, encoding)];
             buf[..HEADER_LEN].copy_from_slice(bytemuck::bytes_of(&BlockHeader {
