@@ -175,9 +175,17 @@ fn sigterm_to_the_launcher_stops_every_process() {
     // Wait until the world and the robots are up.
     wait_for_team(&run, 5);
     std::thread::sleep(Duration::from_millis(300));
+    let sent = Instant::now();
     kill(child.id() as i32, 15);
     let status = wait_with_deadline(&mut child, Duration::from_secs(15), "the launcher after SIGTERM");
     assert_eq!(status.code(), Some(130), "{status}");
+    // The launcher SIGKILLs what is still running after 3 s: the processes must have
+    // obeyed SIGTERM well before that.
+    assert!(
+        sent.elapsed() < Duration::from_millis(2500),
+        "stopping took {:?}",
+        sent.elapsed()
+    );
     assert!(pids_with(&format!("--run {run}")).is_empty(), "processes left running");
     assert_eq!(iox_files(), before, "iceoryx2 files left behind");
 }
@@ -228,10 +236,14 @@ fn a_dead_robot_is_reported_and_the_next_run_cleans_up_after_sigkill() {
         .unwrap();
     wait_for_team(&run2, 5);
     std::thread::sleep(Duration::from_millis(200));
-    kill(crash.id() as i32, 9);
+    // Children first: a launcher's death alone makes them exit cleanly (they ask the
+    // kernel for SIGTERM when it dies), and this test wants a crash that leaves files.
     for p in pids_with(&format!("--run {run2}")) {
-        kill(p, 9);
+        if p != crash.id() as i32 {
+            kill(p, 9);
+        }
     }
+    kill(crash.id() as i32, 9);
     wait_with_deadline(&mut crash, Duration::from_secs(5), "the killed launcher");
     let deadline = Instant::now() + Duration::from_secs(5);
     while !pids_with(&format!("--run {run2}")).is_empty() {

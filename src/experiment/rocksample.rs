@@ -196,7 +196,8 @@ pub fn run_trial_traced(
         }
         let refs: Vec<(usize, &Realized)> = realized.iter().map(|(i, r)| (*i, r)).collect();
         for rover in &mut rovers {
-            rover.fuse(round, &refs);
+            let refused = rover.fuse(round, &refs);
+            debug_assert_eq!(refused, 0, "in-process increments are always valid");
         }
         let central = central_logodds(cfg, &world);
         for &i in &active {

@@ -304,7 +304,8 @@ impl Transport for Iox2 {
         // nothing undefined. `fill` writes every byte of the message before it is sent.
         let bytes = unsafe { std::slice::from_raw_parts_mut(payload.as_mut_ptr().cast::<u8>(), payload.len()) };
         fill(bytes);
-        // SAFETY: every byte was written by `fill` above (and was defined before).
+        // SAFETY: the bytes were defined before `fill` (see above) and `fill` wrote the
+        // message over them; the `Transport::publish` contract is that it writes every byte.
         let sample = unsafe { sample.assume_init() };
         sample.send().map_err(io("sending a sample"))?;
         let me = self.own_bell;
@@ -357,9 +358,12 @@ impl Transport for Iox2 {
             if left.is_zero() {
                 return Ok(0);
             }
-            self.listener
-                .timed_wait(|_| {}, left.min(Duration::from_millis(100)))
-                .map_err(io("waiting on the doorbell"))?;
+            match self.listener.timed_wait(|_| {}, left.min(Duration::from_millis(100))) {
+                // A signal (any the iceoryx2 handler catches) interrupts the wait: stop
+                // only if it was a termination request, otherwise keep waiting.
+                Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(TransportError::Io(format!("waiting on the doorbell: {e:?}"))),
+            }
             self.check_signal()?;
         }
     }

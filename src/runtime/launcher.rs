@@ -220,8 +220,25 @@ fn check_run_id(run: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Environment variable through which the launcher tells its children its pid.
+const LAUNCHED_BY: &str = "FEDAIF_LAUNCHER_PID";
+
+/// A process started by `fedaif team` asks the kernel for SIGTERM when the launcher dies,
+/// so that a SIGKILLed launcher leaves no team running; one started by hand does nothing.
+fn die_with_launcher() {
+    let Some(parent) = std::env::var(LAUNCHED_BY).ok().and_then(|p| p.parse::<i32>().ok()) else {
+        return;
+    };
+    let _ = rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM));
+    // The launcher may have died before the request was in place.
+    if rustix::process::getppid().map(|p| p.as_raw_nonzero().get()) != Some(parent) {
+        std::process::exit(130);
+    }
+}
+
 /// Entry point of `fedaif world`: run the world and print its report.
 pub fn world_main(args: &WorldArgs) -> anyhow::Result<()> {
+    die_with_launcher();
     check_run_id(&args.run)?;
     let spec = args.team.spec()?;
     let mut t = Iox2::open(&args.run, Role::World, spec.robots).context("opening the world's transport")?;
@@ -239,6 +256,7 @@ pub fn world_main(args: &WorldArgs) -> anyhow::Result<()> {
 
 /// Entry point of `fedaif robot`.
 pub fn robot_main(args: &RobotArgs) -> anyhow::Result<()> {
+    die_with_launcher();
     check_run_id(&args.run)?;
     let spec = args.team.spec()?;
     if args.id >= spec.robots {
@@ -307,6 +325,8 @@ pub fn team_main(args: &LaunchArgs) -> anyhow::Result<ExitCode> {
     }
     let team_args = args.team.to_args();
     let spawn = |name: String, mut cmd: Command| -> anyhow::Result<Party> {
+        // The children stop when the launcher dies, even by SIGKILL (see `die_with_launcher`).
+        cmd.env(LAUNCHED_BY, std::process::id().to_string());
         let child = cmd
             .spawn()
             .with_context(|| format!("starting {name} from {}", exe.display()))?;
@@ -351,7 +371,19 @@ pub fn team_main(args: &LaunchArgs) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(130));
         }
         for p in parties.iter_mut().filter(|p| p.status.is_none()) {
-            p.status = p.child.try_wait().context("waiting for a child process")?;
+            match p.child.try_wait() {
+                Ok(status) => p.status = status,
+                Err(e) => {
+                    stop_all(&mut parties, Duration::from_secs(3));
+                    let _ = cleanup_dead_nodes();
+                    return Err(e).context("waiting for a child process");
+                }
+            }
+        }
+        // A signal to the whole process group stops the children too: report the
+        // signal, not their exits.
+        if stop.load(Ordering::Relaxed) {
+            continue;
         }
         if let Some(failed) = parties.iter().find(|p| p.status.is_some_and(|s| !s.success())) {
             let msg = format!(

@@ -63,6 +63,26 @@ impl TeamSpec {
         (e as u32) * self.config().rounds() + round
     }
 
+    /// A fingerprint of everything the parties must agree on (FNV-1a over the settings):
+    /// a robot sends it with its Hello, and the world refuses a robot whose differs.
+    pub fn fingerprint(&self) -> u64 {
+        let text = format!(
+            "{}x{}/{}/{}/{}/{}/{}/{:?}/{}/v1",
+            self.size,
+            self.rocks,
+            self.robots,
+            self.seed,
+            self.trial,
+            self.episodes,
+            self.arm.name,
+            self.encoding,
+            self.prior_logodds
+        );
+        text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+        })
+    }
+
     /// The RockSample configuration.
     pub fn config(&self) -> RsConfig {
         let mut cfg = RsConfig::new(self.size, self.rocks, self.robots);

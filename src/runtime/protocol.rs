@@ -25,7 +25,7 @@
 //! | 48 | 8 | reward | undiscounted reward of the step (f64) |
 //! | 56 | 128 | order | `RoundStart`: the active robots in commitment order (u16 each) |
 //! | 184 | 8 | t_recv_ns | `RoundDone`: when the last predecessor's message arrived (monotonic ns) |
-//! | 192 | 8 | t_send_ns | `RoundDone`: when the robot published its anticipated message |
+//! | 192 | 8 | t_send_ns | `RoundDone`: when the robot published its anticipated message; `Hello`: the team's configuration fingerprint |
 //! | 200 | 8 | fuse_ns | `RoundDone`: duration of the fusion phase (ns) |
 //!
 //! Timestamps are `CLOCK_MONOTONIC`, which every process on a host shares.
@@ -257,7 +257,9 @@ impl Control {
         };
         match self.action {
             0 => Ok(Action::Idle),
-            1 if (self.arg.abs() + self.arg2.abs()) == 1 => Ok(Action::Move(self.arg, self.arg2)),
+            1 if u64::from(self.arg.unsigned_abs()) + u64::from(self.arg2.unsigned_abs()) == 1 => {
+                Ok(Action::Move(self.arg, self.arg2))
+            }
             2 if self.arg >= 0 => Ok(Action::Sense(self.arg as usize)),
             3 => Ok(Action::Sample),
             _ => Err(bad()),

@@ -38,6 +38,9 @@ struct Pending {
 
 struct Inbox {
     id: u16,
+    team: u16,
+    /// Blocks of earlier rounds are no longer wanted.
+    current_round: u32,
     schema: Schema,
     control: VecDeque<Control>,
     anticipated: BTreeMap<(u32, u16), Pending>,
@@ -57,6 +60,11 @@ impl Inbox {
                 Ok(view) => {
                     let meta = view.meta();
                     if meta.sender == self.id {
+                        return;
+                    }
+                    // A block from no teammate, or for a round already fused, is dropped.
+                    if meta.sender >= self.team || meta.round < self.current_round {
+                        self.counters.rejected += 1;
                         return;
                     }
                     self.counters.received += 1;
@@ -112,6 +120,11 @@ fn publish_block(
                 let val: Vec<f64> = r.iter().map(|x| x.accuracy).collect();
                 wire::encode_entries_into(buf, meta, &idx, &val)
             }
+        };
+        // The encoder writes nothing when it refuses; never let a loan go out holding
+        // an earlier sample's bytes: zeros are rejected by every receiver.
+        if result.is_err() {
+            buf.fill(0);
         }
     })?;
     result.map_err(|e| RuntimeError::Protocol(format!("encoding a {} block: {e}", meta.kind.name())))?;
@@ -137,6 +150,8 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
     let rocks = cfg.rocks as u32;
     let mut inbox = Inbox {
         id: id as u16,
+        team: spec.robots as u16,
+        current_round: 0,
         schema: crate::team::rocksample::schema(cfg.rocks),
         control: VecDeque::new(),
         anticipated: BTreeMap::new(),
@@ -161,7 +176,9 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
     // Start-up handshake: say Hello until the world answers Start, then Ready.
     let started = Instant::now();
     loop {
-        send_ctl(t, Control::new(ControlKind::Hello, id as u16, team, 0, 0))?;
+        let mut hello = Control::new(ControlKind::Hello, id as u16, team, 0, 0);
+        hello.t_send_ns = spec.fingerprint();
+        send_ctl(t, hello)?;
         t.poll(Duration::from_millis(20), &mut |tp, b| inbox.take(tp, b))?;
         if inbox.control.iter().any(|c| c.kind() == ControlKind::Start) {
             inbox.control.retain(|c| c.kind() != ControlKind::Start);
@@ -224,6 +241,16 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
         let round = msg.round;
         let local = msg.t / cfg.period;
         let order = msg.order();
+        let mut seen = vec![false; spec.robots];
+        let unique = order
+            .iter()
+            .all(|&r| r < spec.robots && !std::mem::replace(&mut seen[r], true));
+        if msg.team != team || !unique || msg.t % cfg.period != 0 || round < inbox.current_round {
+            return Err(RuntimeError::Protocol(format!(
+                "robot {id}: a round start that does not fit this team (team {}, order {order:?}, step {}, round {round})",
+                msg.team, msg.t
+            )));
+        }
         let me_active = order.contains(&id);
         let mut done = Control::new(ControlKind::RoundDone, id as u16, team, round, 0);
         if me_active {
@@ -307,6 +334,13 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
                     .expect("waited for");
                 let step_msg = inbox.control.remove(k).expect("present");
                 let (res, cell) = step_msg.step_value();
+                let rock_ok = |r: Option<usize>| r.is_none_or(|r| r < cfg.rocks);
+                let inside = (0..cfg.size).contains(&cell.0) && (0..cfg.size).contains(&cell.1);
+                if !rock_ok(res.reading.map(|r| r.0)) || !rock_ok(res.sampled) || !inside {
+                    return Err(RuntimeError::Protocol(format!(
+                        "robot {id}: the world's answer to step {tt} names a rock or cell outside the map"
+                    )));
+                }
                 rover.observe(&res, cell);
             }
             // Publish the realized increment and consumption.
@@ -350,7 +384,11 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
         }
         msgs.sort_by_key(|m| m.0);
         let refs: Vec<(usize, &Realized)> = msgs.iter().map(|(s, m)| (*s, m)).collect();
-        rover.fuse(local, &refs);
+        inbox.counters.rejected += rover.fuse(local, &refs) as u64;
+        // Forget what is left of this round (anticipated blocks of later robots).
+        inbox.current_round = round + 1;
+        inbox.anticipated.retain(|k, _| k.0 > round);
+        inbox.realized.retain(|k, _| k.0 > round);
         done.fuse_ns = monotonic_ns() - fuse_start;
         send_ctl(t, done)?;
     }

@@ -174,7 +174,12 @@ pub fn run_world(t: &mut dyn Transport, spec: &TeamSpec) -> Result<WorldReport, 
         }
         t.poll(Duration::from_millis(20), &mut |tp, b| w.take(tp, b))?;
         for r in 0..team {
-            while w.pop(ControlKind::Hello, r, None, None).is_some() {
+            while let Some(hello) = w.pop(ControlKind::Hello, r, None, None) {
+                if hello.t_send_ns != spec.fingerprint() || hello.team != team {
+                    return Err(RuntimeError::Protocol(format!(
+                        "robot {r} runs a different team configuration (map, team size, seed, trial, episodes, arm, encoding or prior); start every process with the same settings"
+                    )));
+                }
                 let start = layout.starts[usize::from(r)];
                 let mut c = Control::new(ControlKind::Start, r, team, 0, 0);
                 c.x = start.0;
@@ -269,6 +274,11 @@ pub fn run_world(t: &mut dyn Transport, spec: &TeamSpec) -> Result<WorldReport, 
                     let a = msg
                         .action_value()
                         .map_err(|e| RuntimeError::Protocol(format!("robot {i}: {e}")))?;
+                    if matches!(a, Action::Sense(r) if r >= cfg.rocks) {
+                        return Err(RuntimeError::Protocol(format!(
+                            "robot {i} senses a rock that is not on this map ({a:?}); does it run the same team configuration?"
+                        )));
+                    }
                     let res = world.step(i, tt, a);
                     reward += cfg.discount.powi(tt as i32) * res.reward;
                     actions[i].push((tt, a));

@@ -263,14 +263,20 @@ impl Rover {
     /// Fuse (Algorithm 1 step 3) the realized messages of round `round` from the rovers
     /// active in it, this rover's own included (any order: they are fused by sender id).
     /// Local fuses its own only. A rover that has exited keeps fusing what it receives.
-    pub fn fuse(&mut self, round: u32, msgs: &[(usize, &Realized)]) {
+    /// Returns the number of increments the ledger refused (a received increment that is
+    /// invalid, conflicts with one held, or would make the belief improper); a refused
+    /// increment changes nothing.
+    pub fn fuse(&mut self, round: u32, msgs: &[(usize, &Realized)]) -> usize {
+        let mut refused = 0;
         match self.fusion {
             None => {
                 let own = msgs.iter().find(|(s, _)| *s == self.id).map(|(_, m)| *m);
                 if let Some(m) = own {
                     m.increment.add_to(&mut self.eta, 1.0);
                     for &r in &m.consumed {
-                        self.rho[r] = 0.0;
+                        if let Some(x) = self.rho.get_mut(r) {
+                            *x = 0.0;
+                        }
                     }
                 }
             }
@@ -281,9 +287,10 @@ impl Rover {
                     // Exact fusion goes through the ledger: each increment once, summed
                     // in canonical order, so every rover holds bit-identical parameters.
                     for (sender, m) in &msgs {
-                        self.ledger
-                            .add(IncrementId::realized(*sender as u16, round), m.increment.clone())
-                            .expect("a rover's own increments are valid log-likelihood ratios");
+                        let id = IncrementId::realized(*sender as u16, round);
+                        if self.ledger.add(id, m.increment.clone()).is_err() {
+                            refused += 1;
+                        }
                     }
                     self.eta.copy_from_slice(self.ledger.eta());
                 } else {
@@ -292,10 +299,42 @@ impl Rover {
                 }
                 for (_, m) in &msgs {
                     for &r in &m.consumed {
-                        self.rho[r] = 0.0;
+                        if let Some(x) = self.rho.get_mut(r) {
+                            *x = 0.0;
+                        }
                     }
                 }
             }
         }
+        refused
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Received increments the ledger refuses (here: two that overflow the log-odds) are
+    /// counted and change nothing; the rover goes on.
+    #[test]
+    fn refused_increments_are_counted_not_fatal() {
+        let cfg = RsConfig::new(7, 8, 3);
+        let rocks: Vec<Cell> = (0..8).map(|i| (i, i % 7)).collect();
+        let arm = Arm::parse("CF-CP-exact", None).unwrap();
+        let mut rover = Rover::new(0, &cfg, &rocks, (0, 1), &arm, None);
+        let huge = Realized {
+            increment: SparseVec::from_parts(vec![0], vec![1.7e308]).unwrap(),
+            consumed: vec![99],
+        };
+        let own = Realized::default();
+        assert_eq!(rover.fuse(0, &[(0, &own), (1, &huge)]), 0);
+        let before = rover.eta().to_vec();
+        assert_eq!(
+            rover.fuse(1, &[(0, &own), (1, &huge)]),
+            1,
+            "the overflowing increment is refused"
+        );
+        assert_eq!(rover.eta(), &before[..]);
+        assert!(rover.eta().iter().all(|x| x.is_finite()));
     }
 }
