@@ -373,3 +373,42 @@ fn hostile_blocks_are_dropped_counted_and_change_no_belief() {
     }
     assert_eq!(iox_files(), before, "iceoryx2 files left behind");
 }
+
+#[test]
+fn a_robot_with_other_settings_is_refused_by_name() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iox_files();
+    let run = format!("mismatch-{}", std::process::id());
+    let mut world = Command::new(exe())
+        .args(["world", "--run", &run, "--robots", "1", "--startup-timeout", "10"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut robot = Command::new(exe())
+        .args([
+            "robot",
+            "--run",
+            &run,
+            "--id",
+            "0",
+            "--robots",
+            "1",
+            "--map",
+            "7x12",
+            "--startup-timeout",
+            "5",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let status = wait_with_deadline(&mut world, Duration::from_secs(20), "the world");
+    assert!(!status.success());
+    let mut err = String::new();
+    std::io::Read::read_to_string(world.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(err.contains("robot 0 runs a different team configuration"), "{err}");
+    let status = wait_with_deadline(&mut robot, Duration::from_secs(20), "the robot");
+    assert!(!status.success());
+    assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}

@@ -18,7 +18,7 @@
 //!   [`EXTRA_TAPS`] spare subscribers on the block service for observers such as
 //!   `scripts/tap.py`.
 //! - **Files**: every node uses the prefix [`PREFIX`] under iceoryx2's default root; dead
-//!   nodes left by a crash are cleaned when the next node is created ([`cleanup_dead_nodes`]).
+//!   nodes left by a crash are cleaned by the next launcher or world ([`cleanup_dead_nodes`]).
 
 use std::time::{Duration, Instant};
 
@@ -66,6 +66,12 @@ impl Role {
 pub fn config() -> Config {
     let mut c = Config::default();
     c.global.prefix = FileName::new(PREFIX).expect("a valid file prefix");
+    // Dead nodes are cleaned by one process at a time ([`cleanup_dead_nodes`], called by
+    // the launcher before it starts a team and by the world when it starts): several
+    // processes of a starting team cleaning the same dead node at once race, and can
+    // leave a half-removed node behind.
+    c.global.node.cleanup_dead_nodes_on_creation = false;
+    c.global.service.cleanup_dead_nodes_on_open = false;
     c
 }
 
@@ -83,6 +89,8 @@ pub fn cleanup_dead_nodes() -> Result<usize, TransportError> {
         if let NodeState::Dead(view) = state {
             match view.try_remove_stale_resources() {
                 Ok(_) => cleaned += 1,
+                // Another process cleaned it first: nothing left to do.
+                Err(iceoryx2::node::NodeCleanupFailure::ResourcesAlreadyCleanedUp) => {}
                 Err(e) => failure = Some(format!("{e:?}")),
             }
         }

@@ -241,6 +241,9 @@ pub fn world_main(args: &WorldArgs) -> anyhow::Result<()> {
     die_with_launcher();
     check_run_id(&args.run)?;
     let spec = args.team.spec()?;
+    if let Err(e) = cleanup_dead_nodes() {
+        eprintln!("fedaif world: warning: cleaning up after earlier crashed runs: {e}");
+    }
     let mut t = Iox2::open(&args.run, Role::World, spec.robots).context("opening the world's transport")?;
     let report = run_world(&mut t, &spec)?;
     drop(t);
@@ -314,9 +317,11 @@ pub fn team_main(args: &LaunchArgs) -> anyhow::Result<ExitCode> {
         ),
     };
     check_run_id(&run)?;
-    let stale = cleanup_dead_nodes().context("cleaning up after earlier crashed runs")?;
-    if stale > 0 {
-        eprintln!("fedaif team: removed {stale} dead iceoryx2 node(s) left by an earlier run");
+    // A failed clean-up does not stop this run: its services have names of their own.
+    match cleanup_dead_nodes() {
+        Ok(0) => {}
+        Ok(stale) => eprintln!("fedaif team: removed {stale} dead iceoryx2 node(s) left by an earlier run"),
+        Err(e) => eprintln!("fedaif team: warning: cleaning up after earlier crashed runs: {e}"),
     }
     let exe = std::env::current_exe().context("finding this executable to start the world and the robots")?;
     let stop = Arc::new(AtomicBool::new(false));
