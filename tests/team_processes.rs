@@ -356,6 +356,13 @@ fn hostile_blocks_are_dropped_counted_and_change_no_belief() {
         injected,
         "every hostile block is counted once"
     );
+    // Counted by cause: random bytes, wrong version, index out of range, NaN, unknown sender.
+    let causes = &report["rejected_by_cause"];
+    for cause in ["UnsupportedVersion", "IndexOutOfRange", "NonFinite", "UnknownSender"] {
+        assert_eq!(causes[cause].as_u64(), Some(1), "{cause}: {causes}");
+    }
+    let total: u64 = causes.as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+    assert_eq!(total, injected);
     // No belief changed: every episode still equals the in-process run.
     let cfg = RsConfig::new(7, 8, 3);
     let a = Arm::parse("CF-CP-exact", None).unwrap();

@@ -473,6 +473,9 @@ pub fn print_report(out: &mut dyn Write, spec: &TeamSpec, r: &WorldReport) -> st
         "  rejected: {} blocks, {} control messages (dropped, no belief changed)",
         r.rejected_blocks, r.rejected_control
     )?;
+    for (cause, n) in &r.rejected_by_cause {
+        writeln!(out, "    {cause}: {n}")?;
+    }
     writeln!(
         out,
         "  wall clock after the handshake: {:.3} s",
@@ -498,7 +501,8 @@ fn write_json(path: &Path, spec: &TeamSpec, r: &WorldReport) -> std::io::Result<
         .collect();
     let json = serde_json::json!({
         "seed": spec.seed, "trial": spec.trial, "robots": spec.robots, "arm": spec.arm.name,
-        "rejected_blocks": r.rejected_blocks, "rejected_control": r.rejected_control,
+        "rejected_blocks": r.rejected_blocks, "rejected_by_cause": r.rejected_by_cause,
+        "rejected_control": r.rejected_control,
         "episodes": episodes,
     });
     std::fs::write(path, serde_json::to_string_pretty(&json)? + "\n")

@@ -86,6 +86,8 @@ pub struct WorldReport {
     pub kinds: BTreeMap<&'static str, KindStats>,
     /// Blocks that failed validation (dropped, no belief changed).
     pub rejected_blocks: u64,
+    /// The same, by cause: the wire error's name, or `UnknownSender`.
+    pub rejected_by_cause: BTreeMap<String, u64>,
     /// Control messages that failed validation.
     pub rejected_control: u64,
     /// Latency and size histograms.
@@ -101,6 +103,7 @@ struct Watch {
     kinds: BTreeMap<&'static str, KindStats>,
     snapshots: BTreeMap<(u32, u16), Vec<(u32, f64)>>,
     rejected_blocks: u64,
+    rejected_by_cause: BTreeMap<String, u64>,
     rejected_control: u64,
     hist: Histograms,
 }
@@ -129,7 +132,16 @@ impl Watch {
                             .insert((view.meta().round, view.meta().sender), view.iter().collect());
                     }
                 }
-                _ => self.rejected_blocks += 1,
+                Ok(_) => {
+                    self.rejected_blocks += 1;
+                    *self.rejected_by_cause.entry("UnknownSender".into()).or_default() += 1;
+                }
+                Err(e) => {
+                    self.rejected_blocks += 1;
+                    // The error variant's name, e.g. "NonFinite" or "BadMagic".
+                    let cause: String = format!("{e:?}").chars().take_while(|c| c.is_alphanumeric()).collect();
+                    *self.rejected_by_cause.entry(cause).or_default() += 1;
+                }
             },
             Topic::Control => {}
         }
@@ -157,6 +169,7 @@ pub fn run_world(t: &mut dyn Transport, spec: &TeamSpec) -> Result<WorldReport, 
         kinds: BTreeMap::new(),
         snapshots: BTreeMap::new(),
         rejected_blocks: 0,
+        rejected_by_cause: BTreeMap::new(),
         rejected_control: 0,
         hist: Histograms::new(),
     };
@@ -353,6 +366,7 @@ pub fn run_world(t: &mut dyn Transport, spec: &TeamSpec) -> Result<WorldReport, 
         rounds: total_rounds,
         kinds: w.kinds,
         rejected_blocks: w.rejected_blocks,
+        rejected_by_cause: w.rejected_by_cause,
         rejected_control: w.rejected_control,
         hist: w.hist,
         elapsed: began.elapsed(),
