@@ -4,6 +4,9 @@
 //! (`pip install iceoryx2==0.10.0`). Every process the test starts is bounded by a deadline
 //! and stopped by the test.
 
+mod common;
+use common::wait_with_deadline;
+
 use std::io::Read;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -18,22 +21,6 @@ const KINDS: [&str; 7] = [
     "snapshot",
     "resource-realized",
 ];
-
-/// Wait for `child` up to `limit`; kill it (and fail) if it takes longer.
-fn wait_with_deadline(child: &mut Child, limit: Duration, what: &str) -> ExitStatus {
-    let deadline = Instant::now() + limit;
-    loop {
-        if let Some(s) = child.try_wait().expect("try_wait") {
-            return s;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("{what} did not finish within {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
 
 /// Run `cmd` to completion within `limit`, returning its status and stdout (stderr is
 /// passed through to the test's output).

@@ -3,9 +3,12 @@
 //! deadline, stops what it started, and checks that no iceoryx2 files are left behind.
 //! The tests run one at a time (they compare the shared-memory folders before and after).
 
+mod common;
+use common::wait_with_deadline;
+
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -45,22 +48,6 @@ fn iox_files() -> BTreeSet<PathBuf> {
         }
     }
     out
-}
-
-/// Wait for `child` up to `limit`; kill it (and fail) if it takes longer.
-fn wait_with_deadline(child: &mut Child, limit: Duration, what: &str) -> ExitStatus {
-    let deadline = Instant::now() + limit;
-    loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            return s;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("{what} did not finish within {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
 }
 
 /// Pids of the processes whose command line mentions `needle`.
