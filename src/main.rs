@@ -36,6 +36,10 @@ enum Command {
     World(fedaif::runtime::launcher::WorldArgs),
     /// Run one robot of a team (started by `fedaif team`, or by hand).
     Robot(fedaif::runtime::launcher::RobotArgs),
+    /// Soak test: run a tolerant team under injected faults (lost, late, duplicated,
+    /// reordered blocks) and robot crashes for a set time, then check that every robot's
+    /// belief is the centralized posterior after repair.
+    Soak(fedaif::runtime::launcher::SoakArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -189,6 +193,7 @@ fn run() -> anyhow::Result<ExitCode> {
         Command::Team(args) => return fedaif::runtime::launcher::team_main(&args),
         Command::World(args) => fedaif::runtime::launcher::world_main(&args)?,
         Command::Robot(args) => fedaif::runtime::launcher::robot_main(&args)?,
+        Command::Soak(args) => return fedaif::runtime::launcher::soak_main(&args),
     }
     Ok(ExitCode::SUCCESS)
 }

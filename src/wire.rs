@@ -71,11 +71,16 @@ pub enum BlockKind {
     /// Realized resource change of a round (e.g. consumed rocks): (resource, change).
     /// Kind 5 is the anticipated change of a plan; this is what happened.
     ResourceRealized = 7,
+    /// A repair request: (robot, round) for each realized message the sender is missing
+    /// and asks any holder to send again. Indices are robot ids (nondecreasing, repeats
+    /// allowed), values are round numbers (integers in `[0, 2^32)`); the header's round
+    /// is the requester's current round.
+    Request = 8,
 }
 
 impl BlockKind {
     /// All kinds, in code order.
-    pub const ALL: [BlockKind; 7] = [
+    pub const ALL: [BlockKind; 8] = [
         Self::Realized,
         Self::Anticipated,
         Self::PlannedVisits,
@@ -83,6 +88,7 @@ impl BlockKind {
         Self::ResourceChange,
         Self::Snapshot,
         Self::ResourceRealized,
+        Self::Request,
     ];
 
     /// The kind with wire code `code`, if any.
@@ -95,6 +101,7 @@ impl BlockKind {
             5 => Some(Self::ResourceChange),
             6 => Some(Self::Snapshot),
             7 => Some(Self::ResourceRealized),
+            8 => Some(Self::Request),
             _ => None,
         }
     }
@@ -114,6 +121,7 @@ impl BlockKind {
             Self::ResourceChange => "resource-change",
             Self::Snapshot => "snapshot",
             Self::ResourceRealized => "resource-realized",
+            Self::Request => "request",
         }
     }
 
@@ -123,13 +131,18 @@ impl BlockKind {
         match self {
             Self::PlannedVisits => family == FamilyKind::Dirichlet,
             Self::PlannedReadings => family == FamilyKind::Finite,
-            Self::Realized | Self::Anticipated | Self::ResourceChange | Self::Snapshot | Self::ResourceRealized => true,
+            Self::Realized
+            | Self::Anticipated
+            | Self::ResourceChange
+            | Self::Snapshot
+            | Self::ResourceRealized
+            | Self::Request => true,
         }
     }
 
     /// Whether indices may repeat (nondecreasing instead of strictly increasing).
     pub fn allows_repeats(self) -> bool {
-        self == Self::PlannedReadings
+        matches!(self, Self::PlannedReadings | Self::Request)
     }
 }
 
@@ -240,8 +253,10 @@ pub struct Schema {
     pub contexts: u32,
     /// Number of finite-class unknowns (kind 4).
     pub unknowns: u32,
-    /// Number of resources (kind 5).
+    /// Number of resources (kinds 5 and 7).
     pub resources: u32,
+    /// Team size: the robot ids a request (kind 8) may name.
+    pub team: u32,
 }
 
 impl Schema {
@@ -252,6 +267,7 @@ impl Schema {
             BlockKind::PlannedVisits => self.contexts,
             BlockKind::PlannedReadings => self.unknowns,
             BlockKind::ResourceChange | BlockKind::ResourceRealized => self.resources,
+            BlockKind::Request => self.team,
         }
     }
 }
@@ -438,6 +454,14 @@ pub enum WireError {
         /// The value (as on the wire).
         value: f64,
     },
+    /// A request names a round that is not an integer in `[0, 2^32)`.
+    #[error("round at position {position} is {value}, must be an integer from 0 to 2^32 - 1")]
+    BadRound {
+        /// Position of the entry.
+        position: usize,
+        /// The value (as on the wire).
+        value: f64,
+    },
     /// The block's family is not the receiver's.
     #[error("block is for family {got:?}, the receiver's family is {expected:?}")]
     FamilyMismatch {
@@ -493,11 +517,13 @@ enum ValueRule {
     Free,
     Count,
     Accuracy,
+    Round,
 }
 
 fn value_rule(family: FamilyKind, kind: BlockKind) -> ValueRule {
     match (family, kind) {
         (_, BlockKind::PlannedReadings) => ValueRule::Accuracy,
+        (_, BlockKind::Request) => ValueRule::Round,
         (
             FamilyKind::Dirichlet,
             BlockKind::Realized | BlockKind::Anticipated | BlockKind::PlannedVisits | BlockKind::Snapshot,
@@ -560,6 +586,11 @@ impl EntryChecker {
                     return Err(WireError::BadAccuracy { position, value });
                 }
             }
+            ValueRule::Round => {
+                if !is_round_number(value) {
+                    return Err(WireError::BadRound { position, value });
+                }
+            }
         }
         Ok(())
     }
@@ -571,7 +602,13 @@ fn check_values<I: Iterator<Item = f64>>(values: I, rule: ValueRule) -> bool {
         ValueRule::Free => values.fold(true, |ok, v| ok & v.is_finite()),
         ValueRule::Count => values.fold(true, |ok, v| ok & v.is_finite() & (v >= 0.0)),
         ValueRule::Accuracy => values.fold(true, |ok, v| ok & (v > 0.0) & (v < 1.0)),
+        ValueRule::Round => values.fold(true, |ok, v| ok & is_round_number(v)),
     }
+}
+
+/// Whether `v` is a round number: an integer in `[0, 2^32)`.
+fn is_round_number(v: f64) -> bool {
+    (v >= 0.0) & (v <= f64::from(u32::MAX)) & (v.trunc() == v)
 }
 
 /// Checks on the metadata alone: dimension, kind for family, count.
@@ -1020,7 +1057,7 @@ mod tests {
             assert_eq!(BlockKind::from_code(k.code()), Some(k));
         }
         assert_eq!(BlockKind::from_code(0), None);
-        assert_eq!(BlockKind::from_code(8), None);
+        assert_eq!(BlockKind::from_code(9), None);
         for e in [Encoding::F64, Encoding::F32] {
             assert_eq!(Encoding::from_code(e.code()), Some(e));
         }

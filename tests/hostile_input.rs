@@ -39,7 +39,7 @@ proptest! {
     #[test]
     fn random_bytes_change_nothing(bytes in proptest::collection::vec(any::<u8>(), 0..256)) {
         let f = Dirichlet::uniform(3, 3).unwrap();
-        let schema = Schema { family: FamilyKind::Dirichlet, param_dim: f.dim() as u32, contexts: 3, unknowns: 0, resources: 0 };
+        let schema = Schema { family: FamilyKind::Dirichlet, param_dim: f.dim() as u32, contexts: 3, unknowns: 0, resources: 0, team: 4 };
         let mut ledger = Ledger::new(f.clone(), f.prior(1.0)).unwrap();
         let before = ledger.eta().to_vec();
         let held = ledger.len();
@@ -62,7 +62,7 @@ proptest! {
         negative in any::<bool>(),
     ) {
         let f = Dirichlet::uniform(4, 2).unwrap();
-        let schema = Schema { family: FamilyKind::Dirichlet, param_dim: 8, contexts: 4, unknowns: 0, resources: 0 };
+        let schema = Schema { family: FamilyKind::Dirichlet, param_dim: 8, contexts: 4, unknowns: 0, resources: 0, team: 4 };
         let mut ledger = Ledger::new(f.clone(), f.prior(0.5)).unwrap();
         for r in 0..3u32 {
             feed(&mut ledger, &schema, &valid_block(FamilyKind::Dirichlet, 8, 0, r, &seed_entries)).unwrap();
@@ -99,7 +99,7 @@ proptest! {
     #[test]
     fn non_finite_and_out_of_range_are_refused(which in 0usize..4, v in -10.0f64..10.0) {
         let f = Finite::binary(3).unwrap();
-        let schema = Schema { family: FamilyKind::Finite, param_dim: 3, contexts: 0, unknowns: 3, resources: 3 };
+        let schema = Schema { family: FamilyKind::Finite, param_dim: 3, contexts: 0, unknowns: 3, resources: 3, team: 4 };
         let mut ledger = Ledger::new(f.clone(), f.prior_uniform()).unwrap();
         let mut block = valid_block(FamilyKind::Finite, 3, 0, 0, &[(1, v + 20.0)]);
         let value_at = block.len() - 8;

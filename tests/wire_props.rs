@@ -70,6 +70,7 @@ fn gaussian_schema() -> Schema {
         contexts: 0,
         unknowns: 0,
         resources: 2,
+        team: 4,
     }
 }
 
@@ -177,7 +178,7 @@ proptest! {
             prop_assert_eq!(v.to_bits(), want.to_bits(), "entry {}", p);
         }
         // The receiver's own schema accepts it.
-        let schema = Schema { family: m.family, param_dim: m.dim, contexts: m.dim, unknowns: m.dim, resources: m.dim };
+        let schema = Schema { family: m.family, param_dim: m.dim, contexts: m.dim, unknowns: m.dim, resources: m.dim, team: 4 };
         prop_assert!(decode_for(&buf, &schema).is_ok());
         // Re-encoding the decoded block gives the same bytes.
         prop_assert_eq!(reencode(&view), buf.clone());
@@ -561,6 +562,7 @@ fn schema_errors() {
         contexts: 3,
         unknowns: 0,
         resources: 1,
+        team: 4,
     };
     assert!(decode_for(&visits, &ds).is_ok());
     assert_eq!(

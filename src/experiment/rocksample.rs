@@ -20,8 +20,14 @@ use crate::wire::{Encoding, block_len, payload_bytes};
 
 /// The centralized posterior log-odds given every reading in the log.
 pub fn central_logodds(cfg: &RsConfig, world: &World) -> Vec<f64> {
+    central_logodds_where(cfg, world, |_, _| true)
+}
+
+/// The centralized posterior over the readings of the world's data log that `keep`
+/// accepts, given the rover and the round (within the episode) each was taken in.
+pub fn central_logodds_where<K: Fn(usize, u32) -> bool>(cfg: &RsConfig, world: &World, keep: K) -> Vec<f64> {
     let mut eta = vec![cfg.prior_logodds; cfg.rocks];
-    for r in world.log() {
+    for r in world.log().iter().filter(|r| keep(r.robot, r.t / cfg.period)) {
         let z = model_accuracy(r.distance);
         let llr = (z / (1.0 - z)).ln();
         eta[r.rock] += if r.good { llr } else { -llr };

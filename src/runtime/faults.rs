@@ -186,6 +186,10 @@ impl<T: Transport> Transport for Faulty<T> {
         }
         Ok(if got == 0 { 0 } else { n })
     }
+
+    fn fault_stats(&self) -> FaultStats {
+        self.stats.clone()
+    }
 }
 
 #[cfg(test)]

@@ -165,7 +165,7 @@ impl Iox2 {
         };
         let control = service("control", 1, team + EXTRA_TAPS)?;
         let actions = service("actions", team, 1 + EXTRA_TAPS)?;
-        let blocks = service("blocks", team + EXTRA_TAPS, team + 1 + EXTRA_TAPS)?;
+        let blocks = service("blocks", team + 1 + EXTRA_TAPS, team + 1 + EXTRA_TAPS)?;
         let publisher = |svc: &Factory| {
             svc.publisher_builder()
                 .initial_max_slice_len(256)
@@ -182,8 +182,12 @@ impl Iox2 {
         };
         let subscriber = |svc: &Factory| svc.subscriber_builder().create().map_err(io("creating a subscriber"));
         let (publishers, subscribers) = match role {
+            // The world publishes blocks too: answers to repair requests from its archive.
             Role::World => (
-                vec![(Topic::Control, publisher(&control)?)],
+                vec![
+                    (Topic::Control, publisher(&control)?),
+                    (Topic::Blocks, publisher(&blocks)?),
+                ],
                 vec![
                     (Topic::Actions, subscriber(&actions)?),
                     (Topic::Blocks, subscriber(&blocks)?),

@@ -12,11 +12,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use hdrhistogram::Histogram;
+use rand::Rng;
 
+use super::faults::{FaultConfig, Faulty};
 use super::iox2::{Iox2, Role, cleanup_dead_nodes};
 use super::protocol::MAX_TEAM;
 use super::world::WorldReport;
-use super::{TeamSpec, run_robot, run_world};
+use super::{TeamSpec, run_robot, world::run_world_for};
 use crate::experiment::Arm;
 use crate::testbed::rocksample::MAX_SIZE;
 use crate::wire::Encoding;
@@ -70,9 +72,83 @@ pub struct TeamArgs {
     /// Seconds to wait for every process to connect.
     #[arg(long, default_value_t = 20.0)]
     pub startup_timeout: f64,
-    /// Seconds a phase may take before a silent process is reported dead.
+    /// Seconds a phase may take before a silent process is reported dead (strict: the
+    /// run fails; tolerant: the team goes on without it).
     #[arg(long, default_value_t = 10.0)]
     pub phase_timeout: f64,
+    /// Tolerate lost, late and duplicated blocks and crashed robots (exact fusion only):
+    /// bounded waits, repair of missing increments, restarted robots admitted again.
+    #[arg(long)]
+    pub tolerate_faults: bool,
+    /// Tolerant mode: milliseconds a robot waits for a teammate's block before it plans
+    /// without it.
+    #[arg(long, default_value_t = 100.0)]
+    pub wait_ms: f64,
+}
+
+/// Faults a robot's fault injector applies to the blocks it receives, on each link
+/// (sender to this robot) independently; seeded, so a run replays exactly.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FaultArgs {
+    /// Probability that a block is lost.
+    #[arg(long, default_value_t = 0.0)]
+    pub drop: f64,
+    /// Rounds by which a delayed block is late (0: no delays).
+    #[arg(long, default_value_t = 0)]
+    pub delay: u32,
+    /// Probability that a block is delayed (when --delay is above 0).
+    #[arg(long, default_value_t = 0.2)]
+    pub delay_prob: f64,
+    /// Probability that a block is delivered twice.
+    #[arg(long, default_value_t = 0.0)]
+    pub dup: f64,
+    /// Shuffle the blocks delivered by each poll.
+    #[arg(long)]
+    pub reorder: bool,
+    /// Seed of the fault decisions (default: the team's seed).
+    #[arg(long)]
+    pub fault_seed: Option<u64>,
+}
+
+impl FaultArgs {
+    /// Validate into a fault configuration (`None`: no faults).
+    pub fn config(&self, team_seed: u64) -> anyhow::Result<Option<FaultConfig>> {
+        for (name, p) in [("--drop", self.drop), ("--delay-prob", self.delay_prob), ("--dup", self.dup)] {
+            if !(0.0..=1.0).contains(&p) {
+                bail!("{name} {p}: must be a probability from 0 to 1");
+            }
+        }
+        let cfg = FaultConfig {
+            drop: self.drop,
+            delay_prob: if self.delay > 0 { self.delay_prob } else { 0.0 },
+            delay_rounds: self.delay,
+            dup: self.dup,
+            reorder: self.reorder,
+            seed: self.fault_seed.unwrap_or(team_seed),
+        };
+        let none = cfg.drop == 0.0 && cfg.delay_prob == 0.0 && cfg.dup == 0.0 && !cfg.reorder;
+        Ok((!none).then_some(cfg))
+    }
+
+    fn to_args(&self) -> Vec<String> {
+        let mut a = vec![
+            "--drop".to_string(),
+            self.drop.to_string(),
+            "--delay".into(),
+            self.delay.to_string(),
+            "--delay-prob".into(),
+            self.delay_prob.to_string(),
+            "--dup".into(),
+            self.dup.to_string(),
+        ];
+        if self.reorder {
+            a.push("--reorder".into());
+        }
+        if let Some(seed) = self.fault_seed {
+            a.extend(["--fault-seed".into(), seed.to_string()]);
+        }
+        a
+    }
 }
 
 impl TeamArgs {
@@ -118,6 +194,15 @@ impl TeamArgs {
         if !self.prior_logodds.is_finite() {
             bail!("--prior-logodds must be finite");
         }
+        if !(self.wait_ms.is_finite() && self.wait_ms > 0.0) {
+            bail!("--wait-ms {}: must be a positive number of milliseconds", self.wait_ms);
+        }
+        if self.tolerate_faults && arm.fusion != Some(crate::fusion::FusionRule::Exact) {
+            bail!(
+                "--tolerate-faults with --arm {}: only exact fusion (CF) folds late increments and repairs",
+                self.arm
+            );
+        }
         Ok(TeamSpec {
             size,
             rocks,
@@ -133,6 +218,8 @@ impl TeamArgs {
             prior_logodds: self.prior_logodds,
             startup_timeout: Duration::from_secs_f64(self.startup_timeout),
             phase_timeout: Duration::from_secs_f64(self.phase_timeout),
+            tolerant: self.tolerate_faults,
+            wait: Duration::from_secs_f64(self.wait_ms / 1e3),
         })
     }
 
@@ -153,9 +240,11 @@ impl TeamArgs {
             ("--prior-logodds", self.prior_logodds.to_string()),
             ("--startup-timeout", self.startup_timeout.to_string()),
             ("--phase-timeout", self.phase_timeout.to_string()),
+            ("--wait-ms", self.wait_ms.to_string()),
         ]
         .into_iter()
         .flat_map(|(k, v)| [k.to_string(), v])
+        .chain(self.tolerate_faults.then(|| "--tolerate-faults".to_string()))
         .collect()
     }
 }
@@ -183,6 +272,9 @@ pub struct WorldArgs {
     #[command(flatten)]
     /// Outputs.
     pub out: OutputArgs,
+    /// End after the episode during which this many seconds have passed (soak runs).
+    #[arg(long)]
+    pub stop_after: Option<f64>,
 }
 
 /// `fedaif robot`.
@@ -197,6 +289,9 @@ pub struct RobotArgs {
     #[command(flatten)]
     /// The team.
     pub team: TeamArgs,
+    #[command(flatten)]
+    /// Faults injected into the blocks this robot receives.
+    pub faults: FaultArgs,
 }
 
 /// `fedaif team`.
@@ -208,6 +303,33 @@ pub struct LaunchArgs {
     #[command(flatten)]
     /// Outputs.
     pub out: OutputArgs,
+    /// Run identifier (default: from the launcher's pid and the clock).
+    #[arg(long)]
+    pub run: Option<String>,
+    #[command(flatten)]
+    /// Faults injected into the blocks every robot receives (needs --tolerate-faults).
+    pub faults: FaultArgs,
+}
+
+/// `fedaif soak`: a tolerant team under injected faults and robot crashes for a set time.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SoakArgs {
+    #[command(flatten)]
+    /// The team (run tolerant, episodes until the time is up).
+    pub team: TeamArgs,
+    #[command(flatten)]
+    /// Faults injected into the blocks every robot receives.
+    pub faults: FaultArgs,
+    #[command(flatten)]
+    /// Outputs.
+    pub out: OutputArgs,
+    /// Minutes to run (the episode under way when the time is up is finished).
+    #[arg(long, default_value_t = 1.0)]
+    pub minutes: f64,
+    /// Kill a robot (SIGKILL, chosen by the seed) every this many seconds and restart it
+    /// (0: never).
+    #[arg(long, default_value_t = 0.0)]
+    pub kill_every: f64,
     /// Run identifier (default: from the launcher's pid and the clock).
     #[arg(long)]
     pub run: Option<String>,
@@ -244,8 +366,13 @@ pub fn world_main(args: &WorldArgs) -> anyhow::Result<()> {
     if let Err(e) = cleanup_dead_nodes() {
         eprintln!("fedaif world: warning: cleaning up after earlier crashed runs: {e}");
     }
+    let stop_after = match args.stop_after {
+        Some(s) if s.is_finite() && s >= 0.0 => Some(Duration::from_secs_f64(s)),
+        Some(s) => bail!("--stop-after {s}: must be a number of seconds, 0 or more"),
+        None => None,
+    };
     let mut t = Iox2::open(&args.run, Role::World, spec.robots).context("opening the world's transport")?;
-    let report = run_world(&mut t, &spec)?;
+    let report = run_world_for(&mut t, &spec, stop_after)?;
     drop(t);
     print_report(&mut std::io::stdout(), &spec, &report)?;
     if let Some(path) = &args.out.json {
@@ -254,7 +381,44 @@ pub fn world_main(args: &WorldArgs) -> anyhow::Result<()> {
     if let Some(dir) = &args.out.hdr_log {
         write_hdr_logs(dir, &report).with_context(|| format!("writing interval logs into {}", dir.display()))?;
     }
+    if spec.tolerant {
+        let failed = soak_failures(&spec, &report);
+        if !failed.is_empty() {
+            bail!("after repair the team's beliefs are not the centralized posterior: {}", failed.join("; "));
+        }
+    }
     Ok(())
+}
+
+/// Tolerance for |η_robot − η_central| after repair: the f64 encoding carries every
+/// increment exactly, so only summation order separates the two (f32 rounds each value).
+fn deviation_tolerance(spec: &TeamSpec) -> f64 {
+    match spec.encoding {
+        Encoding::F64 => 1e-12,
+        Encoding::F32 => 1e-5,
+    }
+}
+
+/// What a tolerant run's checks found wrong, per episode (empty: every check passed).
+pub fn soak_failures(spec: &TeamSpec, r: &WorldReport) -> Vec<String> {
+    let tol = deviation_tolerance(spec);
+    let mut out = Vec::new();
+    for e in &r.episodes {
+        let scale = e.published_central.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+        if e.max_deviation > tol * scale {
+            out.push(format!("trial {}: deviation {:.3e}", e.trial, e.max_deviation));
+        }
+        if !e.ledger_mismatch.is_empty() {
+            out.push(format!("trial {}: ledgers of robots {:?} differ from the data log", e.trial, e.ledger_mismatch));
+        }
+        if !e.improper.is_empty() {
+            out.push(format!("trial {}: improper beliefs at robots {:?}", e.trial, e.improper));
+        }
+    }
+    if r.resilience.robots.improper > 0 {
+        out.push(format!("{} improper beliefs seen by robots", r.resilience.robots.improper));
+    }
+    out
 }
 
 /// Entry point of `fedaif robot`.
@@ -265,9 +429,16 @@ pub fn robot_main(args: &RobotArgs) -> anyhow::Result<()> {
     if args.id >= spec.robots {
         bail!("--id {}: the team has robots 0 to {}", args.id, spec.robots - 1);
     }
-    let mut t = Iox2::open(&args.run, Role::Robot(args.id), spec.robots)
+    let faults = args.faults.config(spec.seed)?;
+    if faults.is_some() && !spec.tolerant {
+        bail!("fault injection (--drop, --delay, --dup, --reorder) needs --tolerate-faults");
+    }
+    let t = Iox2::open(&args.run, Role::Robot(args.id), spec.robots)
         .with_context(|| format!("opening robot {}'s transport", args.id))?;
-    let counters = run_robot(&mut t, &spec, args.id)?;
+    let counters = match faults {
+        Some(cfg) => run_robot(&mut Faulty::new(t, args.id as u32, cfg), &spec, args.id)?,
+        None => run_robot(&mut { t }, &spec, args.id)?,
+    };
     if counters.rejected > 0 || counters.rejected_control > 0 {
         eprintln!(
             "robot {}: dropped {} invalid blocks and {} invalid control messages",
@@ -305,8 +476,50 @@ fn stop_all(parties: &mut [Party], grace: Duration) {
 /// Entry point of `fedaif team`: start the world and the robots, wait, stop them all.
 pub fn team_main(args: &LaunchArgs) -> anyhow::Result<ExitCode> {
     let spec = args.team.spec()?;
-    let run = match &args.run {
-        Some(r) => r.clone(),
+    if args.faults.config(spec.seed)?.is_some() && !spec.tolerant {
+        bail!("fault injection (--drop, --delay, --dup, --reorder) needs --tolerate-faults");
+    }
+    launch(&args.team, &args.faults, &args.out, args.run.as_deref(), None)
+}
+
+/// Entry point of `fedaif soak`: a tolerant team under faults and crashes for a set time.
+pub fn soak_main(args: &SoakArgs) -> anyhow::Result<ExitCode> {
+    let mut team = args.team.clone();
+    team.tolerate_faults = true;
+    // Episodes until the time is up (the world ends the run).
+    team.episodes = 1_000_000;
+    team.spec()?;
+    args.faults.config(team.seed)?;
+    if !(args.minutes.is_finite() && args.minutes > 0.0) {
+        bail!("--minutes {}: must be a positive number", args.minutes);
+    }
+    if !(args.kill_every.is_finite() && args.kill_every >= 0.0) {
+        bail!("--kill-every {}: must be a number of seconds, 0 for never", args.kill_every);
+    }
+    let plan = SoakPlan {
+        seconds: args.minutes * 60.0,
+        kill_every: (args.kill_every > 0.0).then(|| Duration::from_secs_f64(args.kill_every)),
+    };
+    launch(&team, &args.faults, &args.out, args.run.as_deref(), Some(plan))
+}
+
+/// A soak run's schedule.
+#[derive(Debug, Clone, Copy)]
+struct SoakPlan {
+    seconds: f64,
+    kill_every: Option<Duration>,
+}
+
+fn launch(
+    team: &TeamArgs,
+    faults: &FaultArgs,
+    out: &OutputArgs,
+    run: Option<&str>,
+    soak: Option<SoakPlan>,
+) -> anyhow::Result<ExitCode> {
+    let spec = team.spec()?;
+    let run = match run {
+        Some(r) => r.to_string(),
         None => format!(
             "{}-{}",
             std::process::id(),
@@ -320,15 +533,15 @@ pub fn team_main(args: &LaunchArgs) -> anyhow::Result<ExitCode> {
     // A failed clean-up does not stop this run: its services have names of their own.
     match cleanup_dead_nodes() {
         Ok(0) => {}
-        Ok(stale) => eprintln!("fedaif team: removed {stale} dead iceoryx2 node(s) left by an earlier run"),
-        Err(e) => eprintln!("fedaif team: warning: cleaning up after earlier crashed runs: {e}"),
+        Ok(stale) => eprintln!("fedaif: removed {stale} dead iceoryx2 node(s) left by an earlier run"),
+        Err(e) => eprintln!("fedaif: warning: cleaning up after earlier crashed runs: {e}"),
     }
     let exe = std::env::current_exe().context("finding this executable to start the world and the robots")?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing the signal handlers")?;
     }
-    let team_args = args.team.to_args();
+    let team_args = team.to_args();
     let spawn = |name: String, mut cmd: Command| -> anyhow::Result<Party> {
         // The children stop when the launcher dies, even by SIGKILL (see `die_with_launcher`).
         cmd.env(LAUNCHED_BY, std::process::id().to_string());
@@ -341,17 +554,7 @@ pub fn team_main(args: &LaunchArgs) -> anyhow::Result<ExitCode> {
             status: None,
         })
     };
-    let mut parties = Vec::with_capacity(spec.robots + 1);
-    let mut world = Command::new(&exe);
-    world.arg("world").arg("--run").arg(&run).args(&team_args);
-    if let Some(j) = &args.out.json {
-        world.arg("--json").arg(j);
-    }
-    if let Some(d) = &args.out.hdr_log {
-        world.arg("--hdr-log").arg(d);
-    }
-    parties.push(spawn("the world".into(), world)?);
-    for i in 0..spec.robots {
+    let robot_cmd = |i: usize| {
         let mut robot = Command::new(&exe);
         robot
             .arg("robot")
@@ -359,8 +562,25 @@ pub fn team_main(args: &LaunchArgs) -> anyhow::Result<ExitCode> {
             .arg(&run)
             .arg("--id")
             .arg(i.to_string())
-            .args(&team_args);
-        match spawn(format!("robot {i}"), robot) {
+            .args(&team_args)
+            .args(faults.to_args());
+        robot
+    };
+    let mut parties = Vec::with_capacity(spec.robots + 1);
+    let mut world = Command::new(&exe);
+    world.arg("world").arg("--run").arg(&run).args(&team_args);
+    if let Some(j) = &out.json {
+        world.arg("--json").arg(j);
+    }
+    if let Some(d) = &out.hdr_log {
+        world.arg("--hdr-log").arg(d);
+    }
+    if let Some(plan) = soak {
+        world.arg("--stop-after").arg(plan.seconds.to_string());
+    }
+    parties.push(spawn("the world".into(), world)?);
+    for i in 0..spec.robots {
+        match spawn(format!("robot {i}"), robot_cmd(i)) {
             Ok(p) => parties.push(p),
             Err(e) => {
                 stop_all(&mut parties, Duration::from_secs(3));
@@ -368,9 +588,12 @@ pub fn team_main(args: &LaunchArgs) -> anyhow::Result<ExitCode> {
             }
         }
     }
-    loop {
+    let began = Instant::now();
+    let mut kills = 0u64;
+    let mut next_kill = soak.and_then(|p| p.kill_every).map(|d| began + d);
+    let result = loop {
         if stop.load(Ordering::Relaxed) {
-            eprintln!("fedaif team: stopping on a signal");
+            eprintln!("fedaif: stopping on a signal");
             stop_all(&mut parties, Duration::from_secs(3));
             let _ = cleanup_dead_nodes();
             return Ok(ExitCode::from(130));
@@ -390,23 +613,65 @@ pub fn team_main(args: &LaunchArgs) -> anyhow::Result<ExitCode> {
         if stop.load(Ordering::Relaxed) {
             continue;
         }
+        let world_done = parties[0].status;
         if let Some(failed) = parties.iter().find(|p| p.status.is_some_and(|s| !s.success())) {
-            let msg = format!(
-                "{} (pid {}) died: {}",
-                failed.name,
-                failed.child.id(),
-                failed.status.expect("has exited")
-            );
-            eprintln!("fedaif team: {msg}; stopping the others");
-            stop_all(&mut parties, Duration::from_secs(3));
-            let _ = cleanup_dead_nodes();
-            bail!("{msg}");
+            // In a soak, robots still waiting to rejoin when the world ends are stopped, not failed.
+            if !(soak.is_some() && world_done.is_some_and(|s| s.success())) {
+                let msg = format!(
+                    "{} (pid {}) died: {}",
+                    failed.name,
+                    failed.child.id(),
+                    failed.status.expect("has exited")
+                );
+                eprintln!("fedaif: {msg}; stopping the others");
+                stop_all(&mut parties, Duration::from_secs(3));
+                let _ = cleanup_dead_nodes();
+                break Err(anyhow::anyhow!(msg));
+            }
         }
-        if parties.iter().all(|p| p.status.is_some()) {
-            return Ok(ExitCode::SUCCESS);
+        if world_done.is_some_and(|s| s.success()) {
+            // The world has ended the run: every robot has been told; give them a
+            // moment to exit, then stop what is left (robots that never rejoined).
+            let grace = Instant::now() + Duration::from_secs(5);
+            while Instant::now() < grace && parties.iter().any(|p| p.status.is_none()) {
+                for p in parties.iter_mut().filter(|p| p.status.is_none()) {
+                    p.status = p.child.try_wait().ok().flatten();
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            stop_all(&mut parties, Duration::from_secs(3));
+            break Ok(ExitCode::SUCCESS);
+        }
+        if let Some(at) = next_kill.filter(|at| Instant::now() >= *at) {
+            let victim = 1 + (crate::rng::stream(spec.seed, kills, 0, 0, crate::rng::Purpose::Faults).random_range(0..spec.robots));
+            let p = &mut parties[victim];
+            if p.status.is_none() {
+                let _ = p.child.kill();
+                let _ = p.child.wait();
+                // The dead robot's ports go before its successor opens its own.
+                if let Err(e) = cleanup_dead_nodes() {
+                    eprintln!("fedaif soak: warning: cleaning up after the killed robot: {e}");
+                }
+                kills += 1;
+                eprintln!(
+                    "fedaif soak: killed robot {} at {:.1} s (kill {kills}); restarting it",
+                    victim - 1,
+                    began.elapsed().as_secs_f64()
+                );
+                parties[victim] = spawn(format!("robot {}", victim - 1), robot_cmd(victim - 1))?;
+            }
+            next_kill = Some(at + soak.and_then(|p| p.kill_every).expect("scheduled"));
         }
         std::thread::sleep(Duration::from_millis(20));
+    };
+    let _ = cleanup_dead_nodes();
+    if soak.is_some() {
+        println!(
+            "soak: {kills} robot(s) killed with SIGKILL and restarted, {:.1} s",
+            began.elapsed().as_secs_f64()
+        );
     }
+    result
 }
 
 fn percentiles(h: &Histogram<u64>, scale: f64) -> String {
@@ -480,6 +745,53 @@ pub fn print_report(out: &mut dyn Write, spec: &TeamSpec, r: &WorldReport) -> st
         out,
         "  wall clock after the handshake: {:.3} s",
         r.elapsed.as_secs_f64()
+    )?;
+    if spec.tolerant {
+        print_resilience(out, spec, r)?;
+    }
+    Ok(())
+}
+
+/// The fault-tolerance part of the report: faults, repair, crashes, and the checks.
+fn print_resilience(out: &mut dyn Write, spec: &TeamSpec, r: &WorldReport) -> std::io::Result<()> {
+    let x = &r.resilience;
+    let c = &x.robots;
+    let sent: u64 = r
+        .kinds
+        .iter()
+        .filter(|(k, _)| **k != "snapshot")
+        .map(|(_, k)| k.blocks)
+        .sum::<u64>()
+        .saturating_sub(x.retransmitted_seen);
+    writeln!(out, "\nfaults and repair (robot counters summed over every robot process)")?;
+    writeln!(out, "  rounds {}, episodes {}", r.rounds, r.episodes.len())?;
+    writeln!(
+        out,
+        "  blocks sent {sent} (first copies, snapshots excluded); received: dropped {}, delayed {}, duplicated {}",
+        c.dropped, c.delayed, c.duplicated
+    )?;
+    writeln!(
+        out,
+        "  repair: {} requests, {} blocks retransmitted by robots, {} by the world's archive; {} repeats ignored",
+        c.requests, c.retransmitted, x.archive_answers, c.duplicates
+    )?;
+    writeln!(
+        out,
+        "  rejected: {} by the world, {} by robots; stale {}, too far in the future {}; anticipated slots skipped {}",
+        r.rejected_blocks, c.rejected, c.stale, c.future, c.skipped
+    )?;
+    writeln!(
+        out,
+        "  crashes detected {}, recoveries {}, robot-rounds skipped while dead {}",
+        x.crashes, x.recoveries, x.skipped_slots
+    )?;
+    let max_dev = r.episodes.iter().map(|e| e.max_deviation).fold(0.0, f64::max);
+    let mismatched = r.episodes.iter().filter(|e| !e.ledger_mismatch.is_empty()).count();
+    let improper = r.episodes.iter().map(|e| e.improper.len() as u64).sum::<u64>() + c.improper;
+    let missing = r.episodes.iter().map(|e| spec.robots - e.reported.len()).sum::<usize>();
+    writeln!(
+        out,
+        "  after repair: largest |eta_robot - eta_central| {max_dev:.3e}; episodes with a ledger unlike the data log {mismatched}; properness violations {improper}; end-of-episode reports missing (robot dead) {missing}"
     )
 }
 
@@ -493,8 +805,14 @@ fn write_json(path: &Path, spec: &TeamSpec, r: &WorldReport) -> std::io::Result<
                 "reward": e.reward,
                 "rounds": e.rounds,
                 "kl": e.kl,
+                "reported": e.reported,
                 "final_eta": e.final_eta,
                 "central": e.central,
+                "published_central": e.published_central,
+                "max_deviation": e.max_deviation,
+                "published": e.published,
+                "ledger_mismatch": e.ledger_mismatch,
+                "improper": e.improper,
                 "actions": e.actions.iter().map(|a| a.iter().map(|(t, x)| format!("{t}:{x:?}")).collect::<Vec<_>>()).collect::<Vec<_>>(),
             })
         })
@@ -503,6 +821,25 @@ fn write_json(path: &Path, spec: &TeamSpec, r: &WorldReport) -> std::io::Result<
         "seed": spec.seed, "trial": spec.trial, "robots": spec.robots, "arm": spec.arm.name,
         "rejected_blocks": r.rejected_blocks, "rejected_by_cause": r.rejected_by_cause,
         "rejected_control": r.rejected_control,
+        "tolerant": spec.tolerant,
+        "rounds": r.rounds,
+        "resilience": {
+            "crashes": r.resilience.crashes, "recoveries": r.resilience.recoveries,
+            "skipped_slots": r.resilience.skipped_slots,
+            "retransmitted_seen": r.resilience.retransmitted_seen,
+            "archive_answers": r.resilience.archive_answers,
+            "requests_seen": r.resilience.requests_seen,
+            "robots": {
+                "sent": r.resilience.robots.sent, "received": r.resilience.robots.received,
+                "rejected": r.resilience.robots.rejected, "stale": r.resilience.robots.stale,
+                "future": r.resilience.robots.future, "duplicates": r.resilience.robots.duplicates,
+                "requests": r.resilience.robots.requests, "retransmitted": r.resilience.robots.retransmitted,
+                "skipped": r.resilience.robots.skipped, "improper": r.resilience.robots.improper,
+                "dropped": r.resilience.robots.dropped, "delayed": r.resilience.robots.delayed,
+                "duplicated": r.resilience.robots.duplicated,
+            },
+        },
+        "failures": if spec.tolerant { soak_failures(spec, r) } else { Vec::new() },
         "episodes": episodes,
     });
     std::fs::write(path, serde_json::to_string_pretty(&json)? + "\n")

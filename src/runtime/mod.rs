@@ -52,8 +52,16 @@ pub struct TeamSpec {
     pub prior_logodds: f64,
     /// How long to wait for every party at start-up.
     pub startup_timeout: Duration,
-    /// How long to wait for any one phase before a silent party is reported.
+    /// How long to wait for any one phase before a silent party is reported (strict
+    /// mode: the run fails) or presumed dead (tolerant mode: the world goes on without it).
     pub phase_timeout: Duration,
+    /// Tolerate lost, late and duplicated blocks and crashed robots (exact fusion only):
+    /// robots wait for a teammate's block at most [`TeamSpec::wait`], then go on with
+    /// what they have and repair later.
+    pub tolerant: bool,
+    /// Tolerant mode: how long a robot waits for a predecessor's anticipated message, or
+    /// for the realized messages a manifest announced, before planning without them.
+    pub wait: Duration,
 }
 
 impl TeamSpec {
@@ -67,7 +75,7 @@ impl TeamSpec {
     /// a robot sends it with its Hello, and the world refuses a robot whose differs.
     pub fn fingerprint(&self) -> u64 {
         let text = format!(
-            "{}x{}/{}/{}/{}/{}/{}/{:?}/{}/v1",
+            "{}x{}/{}/{}/{}/{}/{}/{:?}/{}/{}/{}/v2",
             self.size,
             self.rocks,
             self.robots,
@@ -76,7 +84,9 @@ impl TeamSpec {
             self.episodes,
             self.arm.name,
             self.encoding,
-            self.prior_logodds
+            self.prior_logodds,
+            self.tolerant,
+            self.wait.as_nanos()
         );
         text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
             (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)

@@ -23,10 +23,15 @@
 //! | 42 | 2 | order_len | number of robots in `order` |
 //! | 44 | 4 | sampled | rock sampled, or −1 |
 //! | 48 | 8 | reward | undiscounted reward of the step (f64) |
-//! | 56 | 128 | order | `RoundStart`: the active robots in commitment order (u16 each) |
-//! | 184 | 8 | t_recv_ns | `RoundDone`: when the last predecessor's message arrived (monotonic ns) |
+//! | 56 | 128 | order | `RoundStart`: the active robots in commitment order (u16 each); `RoundDone` and `Bye`: 16 little-endian u64 counters (see [`Control::words`]) |
+//! | 184 | 8 | t_recv_ns | `RoundDone`: when the last predecessor's message arrived (monotonic ns); `Manifest`: bit mask of the robots whose realized message of `round` the world saw |
 //! | 192 | 8 | t_send_ns | `RoundDone`: when the robot published its anticipated message; `Hello`: the team's configuration fingerprint |
 //! | 200 | 8 | fuse_ns | `RoundDone`: duration of the fusion phase (ns) |
+//!
+//! `Start` with `arg` 1 admits a robot that restarted mid-run: `round` is the first round
+//! it takes part in. A `Manifest` follows every round (and is replayed to a rejoining
+//! robot for the rounds of the episode so far), so that a robot knows which realized
+//! messages exist and can ask for the ones it is missing.
 //!
 //! Timestamps are `CLOCK_MONOTONIC`, which every process on a host shares.
 //! All integers little-endian.
@@ -67,6 +72,9 @@ pub enum ControlKind {
     Bye = 8,
     /// Robot → world: "I received Start and my subscriptions are connected".
     Ready = 9,
+    /// World → all (or one rejoining robot): the robots whose realized message of
+    /// `round` the world saw (bit mask in `t_recv_ns`).
+    Manifest = 10,
 }
 
 impl ControlKind {
@@ -82,6 +90,7 @@ impl ControlKind {
             7 => Self::Shutdown,
             8 => Self::Bye,
             9 => Self::Ready,
+            10 => Self::Manifest,
             _ => return None,
         })
     }
@@ -137,6 +146,9 @@ pub struct Control {
     pub fuse_ns: u64,
 }
 
+/// Number of counters a `RoundDone` or `Bye` message carries.
+pub const WORDS: usize = 16;
+
 /// Size of a control message in bytes.
 pub const CONTROL_LEN: usize = 208;
 const _: () = assert!(std::mem::size_of::<Control>() == CONTROL_LEN);
@@ -145,6 +157,19 @@ const _: () = assert!(std::mem::size_of::<Control>() == CONTROL_LEN);
 pub fn monotonic_ns() -> u64 {
     let ts = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// FNV-1a digest of a set of realized-message ids `(global round, sender)`, given in
+/// ascending order: a robot reports the digest of its ledger, the world compares it with
+/// that of its data log.
+pub fn id_digest<I: IntoIterator<Item = (u32, u16)>>(ids: I) -> u64 {
+    ids.into_iter().fold(0xcbf2_9ce4_8422_2325u64, |h, (round, sender)| {
+        round
+            .to_le_bytes()
+            .into_iter()
+            .chain(sender.to_le_bytes())
+            .fold(h, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
+    })
 }
 
 /// Why a control message was refused.
@@ -302,6 +327,21 @@ impl Control {
         self
     }
 
+    /// Put 16 counters into the `order` field (for `RoundDone` and `Bye`, whose
+    /// `order_len` is 0).
+    pub fn with_words(mut self, words: &[u64; WORDS]) -> Self {
+        self.order_len = 0;
+        bytemuck::cast_slice_mut::<u16, u8>(&mut self.order).copy_from_slice(bytemuck::cast_slice(&words.map(u64::to_le)));
+        self
+    }
+
+    /// The 16 counters of a `RoundDone` or `Bye` message.
+    pub fn words(&self) -> [u64; WORDS] {
+        let mut w = [0u64; WORDS];
+        bytemuck::cast_slice_mut::<u64, u8>(&mut w).copy_from_slice(bytemuck::cast_slice(&self.order));
+        w.map(u64::from_le)
+    }
+
     /// The commitment order of a `RoundStart` message.
     pub fn order(&self) -> Vec<usize> {
         self.order[..usize::from(self.order_len)]
@@ -347,5 +387,8 @@ mod tests {
         };
         let st = Control::new(ControlKind::Step, 1, 3, 0, 2).with_step(&res, (3, 4));
         assert_eq!(Control::decode(st.as_bytes()).unwrap().step_value(), (res, (3, 4)));
+        let words: [u64; WORDS] = std::array::from_fn(|k| (k as u64 + 1) * 0x0102_0304_0506_0708);
+        let done = Control::new(ControlKind::RoundDone, 1, 3, 7, 0).with_words(&words);
+        assert_eq!(Control::decode(done.as_bytes()).unwrap().words(), words);
     }
 }

@@ -3,30 +3,140 @@
 //! anticipated blocks, act for T steps with the world, publish its realized blocks, and
 //! fuse what it receives. The phases are those of [`Rover`], the same code the
 //! in-process experiment runs.
+//!
+//! Two modes ([`TeamSpec::tolerant`]):
+//! - **strict** (the default): every wait is for everything, and a wait that outlasts
+//!   the phase timeout fails the run, naming what was missing. With the f64 encoding a
+//!   team reproduces the in-process experiment bit for bit.
+//! - **tolerant** (exact fusion only): a robot waits for a predecessor's anticipated
+//!   message at most [`TeamSpec::wait`] and otherwise plans without it (its slot is
+//!   skipped); it folds realized increments into its ledger whenever they arrive, late
+//!   or repeated; and it repairs: the world's manifest after each round says which
+//!   realized messages exist, and the robot asks for the ones it lacks with a request
+//!   block, which any holder answers from its ledger. Proposition 2 keeps every belief
+//!   it plans on proper. A robot restarted after a crash is admitted by the world at a
+//!   round boundary and rebuilds the shared belief the same way.
+//!
+//! Realized increments are folded only at the fusion points of Algorithm 1 (after the
+//! robot's own act phase, while it waits to plan, and at the end of an episode), never
+//! in the middle of an act phase, so that the actions of a round depend only on the
+//! belief the round began with.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::time::{Duration, Instant};
 
-use super::protocol::{ALL_ROBOTS, Control, ControlKind, monotonic_ns};
+use super::protocol::{ALL_ROBOTS, CONTROL_LEN, Control, ControlKind, WORDS, id_digest, monotonic_ns};
 use super::transport::{Topic, Transport, TransportError};
 use super::{RuntimeError, TeamSpec};
-use crate::family::{FamilyKind, FinitePlan, Reading, SparseVec};
+use crate::experiment::Planning;
+use crate::family::{ConjugateFamily, FamilyKind, Finite, FinitePlan, Reading, SparseVec};
+use crate::fusion::{Admission, FusionRule, IncrementId};
 use crate::plan::{AnticipatedMessage, Epistemic, EpistemicMode};
 use crate::team::rocksample::{Realized, Rover};
-use crate::testbed::rocksample::Layout;
-use crate::wire::{self, BlockKind, BlockMeta, Schema, WireError};
+use crate::testbed::rocksample::{Layout, RsConfig};
+use crate::wire::{self, BlockKind, BlockMeta, Encoding, Schema, WireError};
 
-/// Counters a robot keeps about the blocks it saw.
+/// Blocks naming a round more than this far beyond the robot's current round are refused.
+pub const FUTURE_ROUNDS: u32 = 2;
+/// How long after a manifest a missing realized message is first asked for (the
+/// original may still be in flight).
+const REQUEST_GRACE: Duration = Duration::from_millis(5);
+/// How often a robot repeats its request while something is still missing.
+const REQUEST_RETRY: Duration = Duration::from_millis(40);
+/// Realized messages named in one request block (bounds the burst of answers).
+const REQUEST_MAX: usize = 24;
+
+/// Counters a robot keeps (over its process's life); it reports them to the world in
+/// every `RoundDone` and `Bye`.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct RobotCounters {
-    /// Blocks published.
+    /// Blocks published (own messages, requests and retransmissions).
     pub sent: u64,
-    /// Blocks from teammates accepted.
+    /// Blocks from teammates accepted for processing.
     pub received: u64,
-    /// Blocks that failed validation and were dropped.
+    /// Blocks that failed validation, named no teammate, or whose increment the ledger
+    /// refused; none changed the belief.
     pub rejected: u64,
     /// Control messages that failed validation and were dropped.
     pub rejected_control: u64,
+    /// Blocks no longer wanted (anticipated messages of past rounds, realized messages
+    /// of an earlier episode): ignored.
+    pub stale: u64,
+    /// Blocks refused for naming a round too far in the future.
+    pub future: u64,
+    /// Realized increments that arrived again (retransmitted or duplicated): ignored.
+    pub duplicates: u64,
+    /// Request blocks published.
+    pub requests: u64,
+    /// Blocks published again in answer to a teammate's request.
+    pub retransmitted: u64,
+    /// Anticipated messages planned without (not there within the bounded wait).
+    pub skipped: u64,
+    /// Times the robot's belief was found improper (Proposition 2 says never).
+    pub improper: u64,
+    /// Fault injector: blocks lost.
+    pub dropped: u64,
+    /// Fault injector: blocks delayed.
+    pub delayed: u64,
+    /// Fault injector: extra copies delivered.
+    pub duplicated: u64,
+}
+
+impl RobotCounters {
+    /// The counters as the 16 words of a `RoundDone` or `Bye` message, with the number
+    /// of realized increments held in the episode and their digest last.
+    pub fn to_words(&self, held: u64, digest: u64) -> [u64; WORDS] {
+        [
+            self.sent,
+            self.received,
+            self.rejected,
+            self.rejected_control,
+            self.stale,
+            self.future,
+            self.duplicates,
+            self.requests,
+            self.retransmitted,
+            self.skipped,
+            self.improper,
+            self.dropped,
+            self.delayed,
+            self.duplicated,
+            held,
+            digest,
+        ]
+    }
+
+    /// Add `other` counter by counter.
+    pub fn add(&mut self, other: &Self) {
+        let a = self.to_words(0, 0);
+        let b = other.to_words(0, 0);
+        let sum: [u64; WORDS] = std::array::from_fn(|k| a[k] + b[k]);
+        *self = Self::from_words(&sum).0;
+    }
+
+    /// Read back [`RobotCounters::to_words`]: the counters, the number held, the digest.
+    pub fn from_words(w: &[u64; WORDS]) -> (Self, u64, u64) {
+        (
+            Self {
+                sent: w[0],
+                received: w[1],
+                rejected: w[2],
+                rejected_control: w[3],
+                stale: w[4],
+                future: w[5],
+                duplicates: w[6],
+                requests: w[7],
+                retransmitted: w[8],
+                skipped: w[9],
+                improper: w[10],
+                dropped: w[11],
+                delayed: w[12],
+                duplicated: w[13],
+            },
+            w[14],
+            w[15],
+        )
+    }
 }
 
 /// Pieces of a teammate's anticipated or realized message as they arrive.
@@ -39,12 +149,21 @@ struct Pending {
 struct Inbox {
     id: u16,
     team: u16,
-    /// Blocks of earlier rounds are no longer wanted.
+    /// The round of the latest round start (global): anticipated blocks of earlier
+    /// rounds are no longer wanted, blocks far beyond it are refused.
     current_round: u32,
+    /// First global round of the current episode: realized blocks of earlier rounds
+    /// belong to an earlier episode.
+    first_round: u32,
     schema: Schema,
+    /// The world has admitted this robot (blocks before that are not for it yet).
+    joined: bool,
     control: VecDeque<Control>,
     anticipated: BTreeMap<(u32, u16), Pending>,
+    /// Realized pieces not yet folded, by (round, sender).
     realized: BTreeMap<(u32, u16), Pending>,
+    /// Requests received: (requester, the (sender, round) pairs it lacks).
+    requests: Vec<(u16, Vec<(u16, u32)>)>,
     counters: RobotCounters,
 }
 
@@ -59,29 +178,59 @@ impl Inbox {
             Topic::Blocks => match wire::decode_for(bytes, &self.schema) {
                 Ok(view) => {
                     let meta = view.meta();
-                    if meta.sender == self.id {
-                        return;
-                    }
-                    // A block from no teammate, or for a round already fused, is dropped.
-                    if meta.sender >= self.team || meta.round < self.current_round {
+                    // A block from no teammate is dropped.
+                    if meta.sender >= self.team {
                         self.counters.rejected += 1;
                         return;
                     }
-                    self.counters.received += 1;
-                    let key = (meta.round, meta.sender);
-                    let entries: Vec<(u32, f64)> = view.iter().collect();
-                    let sparse = || SparseVec::from_pairs(entries.clone());
-                    match meta.kind {
-                        BlockKind::Anticipated | BlockKind::PlannedReadings => {
-                            self.anticipated.entry(key).or_default().epistemic = Some((meta.kind, entries.clone()))
-                        }
-                        BlockKind::ResourceChange => self.anticipated.entry(key).or_default().resource = Some(sparse()),
-                        BlockKind::Realized => {
-                            self.realized.entry(key).or_default().epistemic = Some((meta.kind, entries.clone()))
-                        }
-                        BlockKind::ResourceRealized => self.realized.entry(key).or_default().resource = Some(sparse()),
-                        _ => {}
+                    // Belief reports are for the world; a robot not yet admitted cannot
+                    // place a block (a restarted robot learns its round from Start).
+                    if meta.kind == BlockKind::Snapshot || !self.joined {
+                        return;
                     }
+                    if meta.round > self.current_round.saturating_add(FUTURE_ROUNDS) {
+                        self.counters.future += 1;
+                        return;
+                    }
+                    let key = (meta.round, meta.sender);
+                    let entries = || view.iter().collect::<Vec<(u32, f64)>>();
+                    match meta.kind {
+                        BlockKind::Request => {
+                            let wanted = view.iter().map(|(s, r)| (s as u16, r as u32)).collect();
+                            self.requests.push((meta.sender, wanted));
+                        }
+                        BlockKind::Anticipated | BlockKind::PlannedReadings | BlockKind::ResourceChange => {
+                            if meta.sender == self.id {
+                                return;
+                            }
+                            if meta.round < self.current_round {
+                                self.counters.stale += 1;
+                                return;
+                            }
+                            let p = self.anticipated.entry(key).or_default();
+                            if meta.kind == BlockKind::ResourceChange {
+                                p.resource = Some(SparseVec::from_pairs(entries()));
+                            } else {
+                                p.epistemic = Some((meta.kind, entries()));
+                            }
+                        }
+                        // Realized pieces of every sender are kept, this robot's own
+                        // included: a robot that restarted gets its own back this way.
+                        BlockKind::Realized | BlockKind::ResourceRealized => {
+                            if meta.round < self.first_round {
+                                self.counters.stale += 1;
+                                return;
+                            }
+                            let p = self.realized.entry(key).or_default();
+                            if meta.kind == BlockKind::ResourceRealized {
+                                p.resource = Some(SparseVec::from_pairs(entries()));
+                            } else {
+                                p.epistemic = Some((meta.kind, entries()));
+                            }
+                        }
+                        BlockKind::Snapshot | BlockKind::PlannedVisits => return,
+                    }
+                    self.counters.received += 1;
                 }
                 Err(_) => self.counters.rejected += 1,
             },
@@ -96,6 +245,8 @@ enum Entries<'a> {
     Sparse(&'a SparseVec),
     /// Planned readings: one (unknown, accuracy) entry per reading.
     Readings(&'a [Reading]),
+    /// A request: (robot, round) pairs, sorted by robot.
+    Wanted(&'a [(u16, u32)]),
 }
 
 /// Encode a block straight into the transport's loaned buffer (no intermediate copy of
@@ -109,6 +260,7 @@ fn publish_block(
     let count = match &entries {
         Entries::Sparse(s) => s.nnz(),
         Entries::Readings(r) => r.len(),
+        Entries::Wanted(w) => w.len(),
     };
     let len = wire::block_len(count, meta.encoding);
     let mut result: Result<usize, WireError> = Ok(0);
@@ -118,6 +270,11 @@ fn publish_block(
             Entries::Readings(r) => {
                 let idx: Vec<u16> = r.iter().map(|x| x.unknown as u16).collect();
                 let val: Vec<f64> = r.iter().map(|x| x.accuracy).collect();
+                wire::encode_entries_into(buf, meta, &idx, &val)
+            }
+            Entries::Wanted(w) => {
+                let idx: Vec<u16> = w.iter().map(|x| x.0).collect();
+                let val: Vec<f64> = w.iter().map(|x| f64::from(x.1)).collect();
                 wire::encode_entries_into(buf, meta, &idx, &val)
             }
         };
@@ -132,6 +289,253 @@ fn publish_block(
     Ok(())
 }
 
+fn send_ctl(t: &mut dyn Transport, c: Control) -> Result<(), TransportError> {
+    t.publish(Topic::Actions, CONTROL_LEN, &mut |buf| buf.copy_from_slice(c.as_bytes()))
+}
+
+/// One robot process's state across episodes.
+struct Robot<'s> {
+    spec: &'s TeamSpec,
+    cfg: RsConfig,
+    id: usize,
+    inbox: Inbox,
+    rover: Rover,
+    family: Finite,
+    /// Exact fusion: increments go through the ledger one by one (and can be repaired).
+    exact: bool,
+    /// Realized messages the world's manifests announced: round → (robots, when heard).
+    expected: BTreeMap<u32, (u64, Instant)>,
+    /// Realized resource changes held, by (global round, sender), for rho and for answers.
+    resources: BTreeMap<(u32, u16), SparseVec>,
+    last_request: Option<Instant>,
+}
+
+impl Robot<'_> {
+    fn meta(&self, kind: BlockKind, sender: u16, round: u32) -> BlockMeta {
+        BlockMeta {
+            family: FamilyKind::Finite,
+            kind,
+            encoding: self.spec.encoding,
+            sender,
+            round,
+            dim: self.inbox.schema.dim_for(kind),
+        }
+    }
+
+    /// Start episode `e`, whose first global round is `first`, at global round `round`.
+    fn begin_episode(&mut self, e: u64, round: u32) {
+        let layout = Layout::draw(&self.cfg, self.spec.seed, self.spec.trial + e);
+        self.rover = Rover::new(
+            self.id,
+            &self.cfg,
+            &layout.rocks,
+            layout.starts[self.id],
+            &self.spec.arm,
+            None,
+        );
+        self.inbox.first_round = self.spec.global_round(e, 0);
+        self.inbox.current_round = round;
+        self.inbox.anticipated.clear();
+        self.inbox.realized.clear();
+        self.expected.clear();
+        self.resources.clear();
+        self.last_request = None;
+    }
+
+    /// The local round (within the episode) of global round `round`, if it is in it.
+    fn local(&self, round: u32) -> Option<u32> {
+        let local = round.checked_sub(self.inbox.first_round)?;
+        (local < self.cfg.rounds()).then_some(local)
+    }
+
+    fn holds(&self, sender: u16, round: u32) -> bool {
+        self.local(round)
+            .is_some_and(|l| self.rover.ledger().contains(&IncrementId::realized(sender, l)))
+            && self.resources.contains_key(&(round, sender))
+    }
+
+    /// Whether both pieces of (sender, round)'s realized message are held or waiting to be folded.
+    fn has_or_pending(&self, sender: u16, round: u32) -> bool {
+        let pending = self.inbox.realized.get(&(round, sender));
+        let local = self.local(round);
+        let inc = local.is_some_and(|l| self.rover.ledger().contains(&IncrementId::realized(sender, l)))
+            || pending.is_some_and(|p| p.epistemic.is_some());
+        let res = self.resources.contains_key(&(round, sender)) || pending.is_some_and(|p| p.resource.is_some());
+        inc && res
+    }
+
+    /// The realized messages the manifests announced that this robot lacks, at most
+    /// `max`, sorted by sender (exact fusion only; other rules cannot repair).
+    fn missing(&self, max: usize, settled: bool) -> Vec<(u16, u32)> {
+        if !self.exact {
+            return Vec::new();
+        }
+        let now = Instant::now();
+        let mut out = Vec::new();
+        for (&round, &(mask, heard)) in &self.expected {
+            if settled && now.duration_since(heard) < REQUEST_GRACE {
+                continue;
+            }
+            for s in 0..self.spec.robots as u16 {
+                if mask >> s & 1 == 1 && !self.has_or_pending(s, round) {
+                    out.push((s, round));
+                    if out.len() == max {
+                        out.sort_unstable();
+                        return out;
+                    }
+                }
+            }
+        }
+        out.sort_unstable();
+        out
+    }
+
+    /// Fold every realized piece that has arrived (a fusion point of Algorithm 1).
+    fn absorb(&mut self) {
+        if !self.exact {
+            return;
+        }
+        let arrived = std::mem::take(&mut self.inbox.realized);
+        for ((round, sender), p) in arrived {
+            let Some(local) = self.local(round) else {
+                self.inbox.counters.stale += 1;
+                continue;
+            };
+            if let Some((_, entries)) = p.epistemic {
+                match self.rover.fold(usize::from(sender), local, SparseVec::from_pairs(entries)) {
+                    Ok(Admission::Added) => {}
+                    Ok(Admission::Duplicate) => self.inbox.counters.duplicates += 1,
+                    Err(_) => self.inbox.counters.rejected += 1,
+                }
+            }
+            if let Some(res) = p.resource {
+                match self.resources.get(&(round, sender)) {
+                    Some(held) if *held == res => self.inbox.counters.duplicates += 1,
+                    Some(_) => self.inbox.counters.rejected += 1,
+                    None => {
+                        let consumed = Realized::from_blocks(SparseVec::new(), &res).consumed;
+                        if consumed.iter().all(|&r| r < self.cfg.rocks) {
+                            self.rover.consume(&consumed);
+                            self.resources.insert((round, sender), res);
+                        } else {
+                            self.inbox.counters.rejected += 1;
+                        }
+                    }
+                }
+            }
+        }
+        if !self.family.is_proper(self.rover.eta()) {
+            self.inbox.counters.improper += 1;
+        }
+    }
+
+    /// Take in manifests, answer requests, and ask for what is missing.
+    fn after_poll(&mut self, t: &mut dyn Transport) -> Result<(), RuntimeError> {
+        while let Some(k) = self.inbox.control.iter().position(|c| c.kind() == ControlKind::Manifest) {
+            let m = self.inbox.control.remove(k).expect("found");
+            if self.local(m.round).is_some() {
+                self.expected.entry(m.round).or_insert((m.t_recv_ns, Instant::now()));
+            }
+        }
+        let requests = std::mem::take(&mut self.inbox.requests);
+        for (_, wanted) in requests {
+            for (sender, round) in wanted {
+                self.answer(t, sender, round)?;
+            }
+        }
+        if self.last_request.is_none_or(|at| at.elapsed() >= REQUEST_RETRY) {
+            let missing = self.missing(REQUEST_MAX, true);
+            if !missing.is_empty() {
+                let mut meta = self.meta(BlockKind::Request, self.id as u16, self.inbox.current_round);
+                // Round numbers need every bit: requests always travel in f64.
+                meta.encoding = Encoding::F64;
+                publish_block(t, &meta, Entries::Wanted(&missing), &mut self.inbox.counters)?;
+                self.inbox.counters.requests += 1;
+                self.last_request = Some(Instant::now());
+            }
+        }
+        Ok(())
+    }
+
+    /// Publish again the pieces of (sender, round)'s realized message this robot holds.
+    fn answer(&mut self, t: &mut dyn Transport, sender: u16, round: u32) -> Result<(), RuntimeError> {
+        let Some(local) = self.local(round) else {
+            return Ok(());
+        };
+        if let Some(inc) = self.rover.ledger().get(&IncrementId::realized(sender, local)).cloned() {
+            let meta = self.meta(BlockKind::Realized, sender, round);
+            publish_block(t, &meta, Entries::Sparse(&inc), &mut self.inbox.counters)?;
+            self.inbox.counters.retransmitted += 1;
+        }
+        if let Some(res) = self.resources.get(&(round, sender)).cloned() {
+            let meta = self.meta(BlockKind::ResourceRealized, sender, round);
+            publish_block(t, &meta, Entries::Sparse(&res), &mut self.inbox.counters)?;
+            self.inbox.counters.retransmitted += 1;
+        }
+        Ok(())
+    }
+
+    fn pump(&mut self, t: &mut dyn Transport, timeout: Duration) -> Result<(), RuntimeError> {
+        let inbox = &mut self.inbox;
+        t.poll(timeout, &mut |tp, b| inbox.take(tp, b))?;
+        let f = t.fault_stats();
+        let c = &mut self.inbox.counters;
+        (c.dropped, c.delayed, c.duplicated) = (f.dropped, f.delayed, f.duplicated);
+        self.after_poll(t)
+    }
+
+    /// Pump until `done` holds (true) or `patience` has passed: then fail in strict mode
+    /// (naming `what`), or return false in tolerant mode. Folds arrivals when `fold`.
+    fn wait(
+        &mut self,
+        t: &mut dyn Transport,
+        patience: Duration,
+        fold: bool,
+        what: &dyn Fn() -> String,
+        done: &dyn Fn(&Self) -> bool,
+    ) -> Result<bool, RuntimeError> {
+        let deadline = Instant::now() + patience;
+        loop {
+            if fold {
+                self.absorb();
+            }
+            if done(self) {
+                return Ok(true);
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                if self.spec.tolerant {
+                    return Ok(false);
+                }
+                return Err(RuntimeError::Timeout(format!("robot {}: {}", self.id, what())));
+            }
+            self.pump(t, left.min(REQUEST_RETRY))?;
+        }
+    }
+
+    /// Wait for the world's next message of one of `kinds`, and take it.
+    fn next_control(&mut self, t: &mut dyn Transport, kinds: &[ControlKind], what: &str) -> Result<Control, RuntimeError> {
+        let deadline = Instant::now() + self.spec.phase_timeout;
+        loop {
+            if let Some(k) = self.inbox.control.iter().position(|c| kinds.contains(&c.kind())) {
+                return Ok(self.inbox.control.remove(k).expect("found"));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Err(RuntimeError::Timeout(format!("robot {}: {what}", self.id)));
+            }
+            self.pump(t, left.min(REQUEST_RETRY))?;
+        }
+    }
+
+    fn report(&self, kind: ControlKind, round: u32) -> Control {
+        let ids = self.rover.ledger().ids().map(|i| (i.round + self.inbox.first_round, i.sender));
+        let digest = id_digest(ids);
+        let words = self.inbox.counters.to_words(self.rover.ledger().len() as u64, digest);
+        Control::new(kind, self.id as u16, self.spec.robots as u16, round, 0).with_words(&words)
+    }
+}
+
 /// Run robot `id` of the team described by `spec` until the world shuts the team down.
 pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<RobotCounters, RuntimeError> {
     let cfg = spec.config();
@@ -141,100 +545,104 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
             spec.arm.name
         )));
     }
-    let new_rover = |e: u64| {
-        let layout = Layout::draw(&cfg, spec.seed, spec.trial + e);
-        Rover::new(id, &cfg, &layout.rocks, layout.starts[id], &spec.arm, None)
-    };
-    let mut episode = 0u64;
-    let mut rover = new_rover(episode);
-    let rocks = cfg.rocks as u32;
-    let mut inbox = Inbox {
-        id: id as u16,
-        team: spec.robots as u16,
-        current_round: 0,
-        schema: crate::team::rocksample::schema(cfg.rocks),
-        control: VecDeque::new(),
-        anticipated: BTreeMap::new(),
-        realized: BTreeMap::new(),
-        counters: RobotCounters::default(),
-    };
+    let exact = spec.arm.fusion == Some(FusionRule::Exact);
+    if spec.tolerant && !exact {
+        return Err(RuntimeError::Unsupported(format!(
+            "arm {} in tolerant mode: only exact fusion (CF) can fold late increments and repair",
+            spec.arm.name
+        )));
+    }
+    let layout = Layout::draw(&cfg, spec.seed, spec.trial);
     let team = spec.robots as u16;
-    let meta = |kind: BlockKind, round: u32, dim: u32| BlockMeta {
-        family: FamilyKind::Finite,
-        kind,
-        encoding: spec.encoding,
-        sender: id as u16,
-        round,
-        dim,
-    };
-    let send_ctl = |t: &mut dyn Transport, c: Control| -> Result<(), TransportError> {
-        t.publish(Topic::Actions, super::protocol::CONTROL_LEN, &mut |buf| {
-            buf.copy_from_slice(c.as_bytes())
-        })
+    let mut me = Robot {
+        spec,
+        cfg,
+        id,
+        inbox: Inbox {
+            id: id as u16,
+            team,
+            current_round: 0,
+            first_round: 0,
+            schema: crate::team::rocksample::schema(cfg.rocks, spec.robots),
+            joined: false,
+            control: VecDeque::new(),
+            anticipated: BTreeMap::new(),
+            realized: BTreeMap::new(),
+            requests: Vec::new(),
+            counters: RobotCounters::default(),
+        },
+        rover: Rover::new(id, &cfg, &layout.rocks, layout.starts[id], &spec.arm, None),
+        family: Finite::binary(cfg.rocks).expect("at least one rock"),
+        exact,
+        expected: BTreeMap::new(),
+        resources: BTreeMap::new(),
+        last_request: None,
     };
 
-    // Start-up handshake: say Hello until the world answers Start, then Ready.
+    // Start-up handshake: say Hello until the world answers Start, then Ready. A Start
+    // with `arg` 1 admits a robot that restarted mid-run, at round `round`.
     let started = Instant::now();
-    loop {
+    // Tells this process from an earlier one of the same robot (a restart).
+    let nonce = monotonic_ns() ^ u64::from(std::process::id()) << 48;
+    let start = loop {
         let mut hello = Control::new(ControlKind::Hello, id as u16, team, 0, 0);
         hello.t_send_ns = spec.fingerprint();
+        hello.t_recv_ns = nonce;
         send_ctl(t, hello)?;
+        let inbox = &mut me.inbox;
         t.poll(Duration::from_millis(20), &mut |tp, b| inbox.take(tp, b))?;
-        if inbox.control.iter().any(|c| c.kind() == ControlKind::Start) {
-            inbox.control.retain(|c| c.kind() != ControlKind::Start);
-            break;
+        if let Some(k) = me.inbox.control.iter().position(|c| c.kind() == ControlKind::Start) {
+            let s = me.inbox.control.remove(k).expect("found");
+            // Keep the manifests a rejoining robot is sent right after its Start.
+            me.inbox.control.retain(|c| c.kind() == ControlKind::Manifest);
+            break s;
         }
         if started.elapsed() > spec.startup_timeout {
             return Err(RuntimeError::Timeout(format!("robot {id}: no Start from the world")));
         }
+    };
+    let per_episode = u64::from(cfg.rounds());
+    let mut episode = 0u64;
+    if start.arg == 1 {
+        episode = u64::from(start.round) / per_episode;
+        if !spec.tolerant || episode >= spec.episodes {
+            return Err(RuntimeError::Protocol(format!(
+                "robot {id}: admitted mid-run at round {} outside a tolerant run of {} episodes",
+                start.round, spec.episodes
+            )));
+        }
+        me.begin_episode(episode, start.round);
     }
-    send_ctl(t, Control::new(ControlKind::Ready, id as u16, team, 0, 0))?;
+    me.inbox.joined = true;
+    send_ctl(t, Control::new(ControlKind::Ready, id as u16, team, start.round, 0))?;
 
     let phase = spec.phase_timeout;
-    // Wait until `done` holds, pumping the transport; time out after `phase`.
-    macro_rules! wait_for {
-        ($what:expr, $done:expr) => {{
-            let deadline = Instant::now() + phase;
-            while !$done(&inbox) {
-                let left = deadline.saturating_duration_since(Instant::now());
-                if left.is_zero() {
-                    return Err(RuntimeError::Timeout(format!("robot {id}: {}", $what)));
-                }
-                t.poll(left.min(Duration::from_millis(100)), &mut |tp, b| inbox.take(tp, b))?;
-            }
-        }};
-    }
-    let coordinated = matches!(spec.arm.planning, crate::experiment::Planning::Coordinated(_));
+    let coordinated = matches!(spec.arm.planning, Planning::Coordinated(_));
     let pcfg = match spec.arm.planning {
-        crate::experiment::Planning::Coordinated(c) => Some(c),
-        crate::experiment::Planning::Naive => None,
+        Planning::Coordinated(c) => Some(c),
+        Planning::Naive => None,
     };
 
     loop {
-        wait_for!("no round start or shutdown from the world", |ib: &Inbox| ib
-            .control
-            .iter()
-            .any(|c| matches!(c.kind(), ControlKind::RoundStart | ControlKind::Shutdown)));
-        let pos = inbox
-            .control
-            .iter()
-            .position(|c| matches!(c.kind(), ControlKind::RoundStart | ControlKind::Shutdown));
-        let msg = inbox.control.remove(pos.expect("checked")).expect("present");
+        let msg = me.next_control(
+            t,
+            &[ControlKind::RoundStart, ControlKind::Shutdown],
+            "no round start or shutdown from the world",
+        )?;
         if msg.kind() == ControlKind::Shutdown {
-            // End of an episode: report the belief; exit after the last one.
-            let snap = SparseVec::from_dense(rover.eta());
-            publish_block(
-                t,
-                &meta(BlockKind::Snapshot, msg.round, rocks),
-                Entries::Sparse(&snap),
-                &mut inbox.counters,
-            )?;
-            send_ctl(t, Control::new(ControlKind::Bye, id as u16, team, msg.round, 0))?;
+            // End of an episode: finish the repair, report the belief; exit after the last.
+            me.wait(t, phase, true, &|| "repair at the end of the episode".into(), &|r| {
+                r.missing(usize::MAX, false).is_empty()
+            })?;
+            let snap = SparseVec::from_dense(me.rover.eta());
+            let meta = me.meta(BlockKind::Snapshot, id as u16, msg.round);
+            publish_block(t, &meta, Entries::Sparse(&snap), &mut me.inbox.counters)?;
+            send_ctl(t, me.report(ControlKind::Bye, msg.round))?;
             if msg.arg != 0 {
-                return Ok(inbox.counters);
+                return Ok(me.inbox.counters);
             }
             episode += 1;
-            rover = new_rover(episode);
+            me.begin_episode(episode, msg.round);
             continue;
         }
         // Blocks carry the run's global round; the rover counts rounds within its episode.
@@ -245,56 +653,83 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
         let unique = order
             .iter()
             .all(|&r| r < spec.robots && !std::mem::replace(&mut seen[r], true));
-        if msg.team != team || !unique || msg.t % cfg.period != 0 || round < inbox.current_round {
+        if msg.team != team
+            || !unique
+            || msg.t % cfg.period != 0
+            || round < me.inbox.current_round
+            || me.local(round) != Some(local)
+        {
             return Err(RuntimeError::Protocol(format!(
                 "robot {id}: a round start that does not fit this team (team {}, order {order:?}, step {}, round {round})",
                 msg.team, msg.t
             )));
         }
+        me.inbox.current_round = round;
+        me.inbox.anticipated.retain(|k, _| k.0 >= round);
         let me_active = order.contains(&id);
         let mut done = Control::new(ControlKind::RoundDone, id as u16, team, round, 0);
         if me_active {
-            rover.begin_round(local, (msg.x, msg.y));
-            // Plan.
+            // Plan on every realized message announced so far (tolerant: wait a little
+            // for the ones still missing, asking for them, then go on without).
+            me.wait(t, spec.wait.min(phase), true, &|| "realized messages".into(), &|r| {
+                r.missing(1, false).is_empty()
+            })?;
+            me.rover.begin_round(local, (msg.x, msg.y));
             let before: Vec<u16> = if coordinated {
                 order.iter().take_while(|&&r| r != id).map(|&r| r as u16).collect()
             } else {
                 Vec::new()
             };
-            wait_for!(
-                format!("anticipated messages of {before:?} in round {round}"),
-                |ib: &Inbox| before.iter().all(|s| ib
-                    .anticipated
-                    .get(&(round, *s))
-                    .is_some_and(|p| p.epistemic.is_some() && p.resource.is_some()))
-            );
+            // Predecessors one at a time, each with its own bounded wait (tolerant), so
+            // a skipped slot does not eat into the wait for the next one.
+            for &s in &before {
+                let arrived = me.wait(
+                    t,
+                    if spec.tolerant { spec.wait } else { phase },
+                    false,
+                    &|| format!("the anticipated message of robot {s} in round {round}"),
+                    &|r: &Robot| {
+                        r.inbox
+                            .anticipated
+                            .get(&(round, s))
+                            .is_some_and(|p| p.epistemic.is_some() && p.resource.is_some())
+                    },
+                )?;
+                if !arrived {
+                    me.inbox.counters.skipped += 1;
+                }
+            }
             done.t_recv_ns = monotonic_ns();
             let received: Vec<AnticipatedMessage<FinitePlan>> = before
                 .iter()
-                .map(|s| {
-                    let p = inbox.anticipated.remove(&(round, *s)).expect("waited for");
+                .filter_map(|s| {
+                    let p = me.inbox.anticipated.remove(&(round, *s))?;
                     let pc = pcfg.expect("coordinated");
-                    let (kind, entries) = p.epistemic.expect("waited for");
-                    AnticipatedMessage {
+                    // Tolerant mode plans with whatever part arrived.
+                    let epistemic = p.epistemic.map(|(kind, entries)| match kind {
+                        BlockKind::PlannedReadings => Epistemic::Plan(FinitePlan {
+                            readings: entries
+                                .iter()
+                                .map(|&(u, a)| Reading {
+                                    unknown: u,
+                                    accuracy: a,
+                                })
+                                .collect(),
+                        }),
+                        _ => Epistemic::Mean(SparseVec::from_pairs(entries)),
+                    });
+                    Some(AnticipatedMessage {
                         sender: *s,
                         round,
-                        epistemic: (pc.epistemic != EpistemicMode::Off).then(|| match kind {
-                            BlockKind::PlannedReadings => Epistemic::Plan(FinitePlan {
-                                readings: entries
-                                    .iter()
-                                    .map(|&(u, a)| Reading {
-                                        unknown: u,
-                                        accuracy: a,
-                                    })
-                                    .collect(),
-                            }),
-                            _ => Epistemic::Mean(SparseVec::from_pairs(entries)),
-                        }),
-                        resource: pc.pragmatic.then(|| p.resource.expect("waited for")),
-                    }
+                        epistemic: epistemic.filter(|_| pc.epistemic != EpistemicMode::Off),
+                        resource: p.resource.filter(|_| pc.pragmatic),
+                    })
                 })
                 .collect();
-            let c = rover.plan(&received);
+            if !me.family.is_proper(me.rover.eta()) {
+                me.inbox.counters.improper += 1;
+            }
+            let c = me.rover.plan(&received);
             if coordinated {
                 let empty = SparseVec::new();
                 let (kind, entries) = match &c.message.epistemic {
@@ -302,37 +737,38 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
                     Some(Epistemic::Mean(s)) => (BlockKind::Anticipated, Entries::Sparse(s)),
                     None => (BlockKind::Anticipated, Entries::Sparse(&empty)),
                 };
-                publish_block(t, &meta(kind, round, rocks), entries, &mut inbox.counters)?;
+                let meta = me.meta(kind, id as u16, round);
+                publish_block(t, &meta, entries, &mut me.inbox.counters)?;
                 let res = c.message.resource.as_ref().unwrap_or(&empty);
                 done.t_send_ns = monotonic_ns();
-                publish_block(
-                    t,
-                    &meta(BlockKind::ResourceChange, round, rocks),
-                    Entries::Sparse(res),
-                    &mut inbox.counters,
-                )?;
+                let meta = me.meta(BlockKind::ResourceChange, id as u16, round);
+                publish_block(t, &meta, Entries::Sparse(res), &mut me.inbox.counters)?;
             }
             // Act.
             for step in 0..cfg.period {
                 let tt = msg.t + step;
-                if tt >= cfg.horizon || rover.has_exited() {
+                if tt >= cfg.horizon || me.rover.has_exited() {
                     break;
                 }
-                let a = rover.next_action(tt);
+                let a = me.rover.next_action(tt);
                 send_ctl(
                     t,
                     Control::new(ControlKind::Act, id as u16, team, round, tt).with_action(a),
                 )?;
-                wait_for!(format!("the world's answer to step {tt}"), |ib: &Inbox| ib
-                    .control
-                    .iter()
-                    .any(|c| c.kind() == ControlKind::Step && c.t == tt && c.round == round));
-                let k = inbox
-                    .control
-                    .iter()
-                    .position(|c| c.kind() == ControlKind::Step && c.t == tt && c.round == round)
-                    .expect("waited for");
-                let step_msg = inbox.control.remove(k).expect("present");
+                let is_answer = |c: &Control| c.kind() == ControlKind::Step && c.t == tt && c.round == round;
+                let deadline = Instant::now() + phase;
+                let step_msg = loop {
+                    if let Some(k) = me.inbox.control.iter().position(is_answer) {
+                        break me.inbox.control.remove(k).expect("found");
+                    }
+                    let left = deadline.saturating_duration_since(Instant::now());
+                    if left.is_zero() {
+                        return Err(RuntimeError::Timeout(format!(
+                            "robot {id}: the world's answer to step {tt}"
+                        )));
+                    }
+                    me.pump(t, left.min(REQUEST_RETRY))?;
+                };
                 let (res, cell) = step_msg.step_value();
                 let rock_ok = |r: Option<usize>| r.is_none_or(|r| r < cfg.rocks);
                 let inside = (0..cfg.size).contains(&cell.0) && (0..cfg.size).contains(&cell.1);
@@ -341,55 +777,71 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
                         "robot {id}: the world's answer to step {tt} names a rock or cell outside the map"
                     )));
                 }
-                rover.observe(&res, cell);
+                me.rover.observe(&res, cell);
             }
             // Publish the realized increment and consumption.
-            let r = rover.realized();
-            publish_block(
-                t,
-                &meta(BlockKind::Realized, round, rocks),
-                Entries::Sparse(&r.increment),
-                &mut inbox.counters,
-            )?;
-            publish_block(
-                t,
-                &meta(BlockKind::ResourceRealized, round, rocks),
-                Entries::Sparse(&r.resource()),
-                &mut inbox.counters,
-            )?;
+            let r = me.rover.realized();
+            let meta = me.meta(BlockKind::Realized, id as u16, round);
+            publish_block(t, &meta, Entries::Sparse(&r.increment), &mut me.inbox.counters)?;
+            let meta = me.meta(BlockKind::ResourceRealized, id as u16, round);
+            publish_block(t, &meta, Entries::Sparse(&r.resource()), &mut me.inbox.counters)?;
+            if exact {
+                // The robot's own message goes through the inbox like a teammate's.
+                let own = me.inbox.realized.entry((round, id as u16)).or_default();
+                own.epistemic = Some((BlockKind::Realized, r.increment.iter().map(|(k, v)| (k as u32, v)).collect()));
+                own.resource = Some(r.resource());
+            }
         }
-        // Fuse the realized messages of every active robot, in sender order.
+        // Fuse the realized messages of every active robot.
         let fuse_start = monotonic_ns();
         let others: Vec<u16> = order.iter().filter(|&&r| r != id).map(|&r| r as u16).collect();
-        wait_for!(
-            format!("realized increments of {others:?} in round {round}"),
-            |ib: &Inbox| others.iter().all(|s| ib
-                .realized
-                .get(&(round, *s))
-                .is_some_and(|p| p.epistemic.is_some() && p.resource.is_some()))
-        );
-        let mut msgs: Vec<(usize, Realized)> = others
-            .iter()
-            .map(|s| {
-                let p = inbox.realized.remove(&(round, *s)).expect("waited for");
-                let (_, entries) = p.epistemic.expect("waited for");
-                (
-                    usize::from(*s),
-                    Realized::from_blocks(SparseVec::from_pairs(entries), &p.resource.expect("waited for")),
-                )
-            })
-            .collect();
-        if me_active {
-            msgs.push((id, rover.realized()));
+        if exact {
+            me.absorb();
+            if !spec.tolerant {
+                me.wait(
+                    t,
+                    phase,
+                    true,
+                    &|| format!("realized increments of {others:?} in round {round}"),
+                    &|r| others.iter().all(|s| r.holds(*s, round)),
+                )?;
+            }
+        } else {
+            // Naive and covariance-intersection fusion take a round's messages together.
+            me.wait(
+                t,
+                phase,
+                false,
+                &|| format!("realized increments of {others:?} in round {round}"),
+                &|r| {
+                    others.iter().all(|s| {
+                        r.inbox
+                            .realized
+                            .get(&(round, *s))
+                            .is_some_and(|p| p.epistemic.is_some() && p.resource.is_some())
+                    })
+                },
+            )?;
+            let mut msgs: Vec<(usize, Realized)> = others
+                .iter()
+                .map(|s| {
+                    let p = me.inbox.realized.remove(&(round, *s)).expect("waited for");
+                    let (_, entries) = p.epistemic.expect("waited for");
+                    (
+                        usize::from(*s),
+                        Realized::from_blocks(SparseVec::from_pairs(entries), &p.resource.expect("waited for")),
+                    )
+                })
+                .collect();
+            if me_active {
+                msgs.push((id, me.rover.realized()));
+            }
+            let refs: Vec<(usize, &Realized)> = msgs.iter().map(|(s, m)| (*s, m)).collect();
+            me.inbox.counters.rejected += me.rover.fuse(local, &refs) as u64;
+            me.inbox.realized.retain(|k, _| k.0 > round);
         }
-        msgs.sort_by_key(|m| m.0);
-        let refs: Vec<(usize, &Realized)> = msgs.iter().map(|(s, m)| (*s, m)).collect();
-        inbox.counters.rejected += rover.fuse(local, &refs) as u64;
-        // Forget what is left of this round (anticipated blocks of later robots).
-        inbox.current_round = round + 1;
-        inbox.anticipated.retain(|k, _| k.0 > round);
-        inbox.realized.retain(|k, _| k.0 > round);
         done.fuse_ns = monotonic_ns() - fuse_start;
-        send_ctl(t, done)?;
+        let words = me.report(ControlKind::RoundDone, round).words();
+        send_ctl(t, done.with_words(&words))?;
     }
 }

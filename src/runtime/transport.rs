@@ -43,6 +43,11 @@ pub trait Transport {
     /// Wait up to `timeout` for messages on the endpoint's topics and hand each to `on`
     /// (borrowed, valid only during the call). Returns the number delivered.
     fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError>;
+
+    /// What a fault injector wrapped around this endpoint did (none by default).
+    fn fault_stats(&self) -> super::faults::FaultStats {
+        super::faults::FaultStats::default()
+    }
 }
 
 /// The in-process transport: every endpoint gets its own queue; a publish copies the

@@ -6,7 +6,7 @@ use std::collections::VecDeque;
 
 use crate::experiment::{Arm, Planning};
 use crate::family::{Finite, FinitePlan, Reading, SparseVec};
-use crate::fusion::{FusionRule, IncrementId, Ledger};
+use crate::fusion::{Admission, FusionRule, IncrementId, Ledger, LedgerError};
 use crate::plan::{AnticipatedMessage, Commitment, commit};
 use crate::testbed::rocksample::{Action, Cell, RoverModel, RsConfig, StepResult, distance, model_accuracy};
 
@@ -60,9 +60,9 @@ pub struct Rover {
     sensed: Vec<bool>,
 }
 
-/// The wire schema of a RockSample team with `rocks` rocks: log-odds per rock, readings
-/// per rock, one resource (availability) per rock.
-pub fn schema(rocks: usize) -> crate::wire::Schema {
+/// The wire schema of a RockSample team of `team` robots with `rocks` rocks: log-odds per
+/// rock, readings per rock, one resource (availability) per rock.
+pub fn schema(rocks: usize, team: usize) -> crate::wire::Schema {
     let r = rocks as u32;
     crate::wire::Schema {
         family: crate::family::FamilyKind::Finite,
@@ -70,6 +70,7 @@ pub fn schema(rocks: usize) -> crate::wire::Schema {
         contexts: 0,
         unknowns: r,
         resources: r,
+        team: team as u32,
     }
 }
 
@@ -257,6 +258,31 @@ impl Rover {
         Realized {
             increment: SparseVec::from_pairs(self.delta.clone()),
             consumed: self.consumed_now.clone(),
+        }
+    }
+
+    /// Fold one realized increment into the shared belief through the ledger, whenever
+    /// it arrives: late, repeated or out of order (exact fusion only; the ledger sums in
+    /// canonical order, so every arrival order gives the same bits). A duplicate is
+    /// ignored; a refused increment changes nothing.
+    pub fn fold(&mut self, sender: usize, round: u32, inc: SparseVec) -> Result<Admission, LedgerError> {
+        assert_eq!(
+            self.fusion,
+            Some(FusionRule::Exact),
+            "folding increments one at a time is exact fusion"
+        );
+        let id = IncrementId::realized(sender as u16, round);
+        let admitted = self.ledger.add(id, inc)?;
+        self.eta.copy_from_slice(self.ledger.eta());
+        Ok(admitted)
+    }
+
+    /// Mark rocks as consumed (a realized resource change, from any rover).
+    pub fn consume(&mut self, rocks: &[usize]) {
+        for &r in rocks {
+            if let Some(x) = self.rho.get_mut(r) {
+                *x = 0.0;
+            }
         }
     }
 
