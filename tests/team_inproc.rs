@@ -142,11 +142,19 @@ fn lost_late_duplicated_blocks_are_repaired() {
         assert_eq!(r.episodes.len(), 3);
         let robots = &r.resilience.robots;
         eprintln!("{arm}: {:?} {robots:?}", r.resilience);
-        assert!(robots.dropped > 20 && robots.delayed > 5 && robots.duplicated > 5, "{robots:?}");
+        assert!(
+            robots.dropped > 20 && robots.delayed > 5 && robots.duplicated > 5,
+            "{robots:?}"
+        );
         assert!(robots.requests > 0 && robots.retransmitted > 0, "{robots:?}");
         for ep in &r.episodes {
             assert_eq!(ep.reported, vec![0, 1, 2, 3]);
-            assert!(ep.max_deviation <= 1e-12, "{arm} trial {}: {}", ep.trial, ep.max_deviation);
+            assert!(
+                ep.max_deviation <= 1e-12,
+                "{arm} trial {}: {}",
+                ep.trial,
+                ep.max_deviation
+            );
             assert!(ep.ledger_mismatch.is_empty(), "{arm}: {:?}", ep.ledger_mismatch);
             assert!(ep.improper.is_empty());
             // Nobody crashed, so every reading of the data log was published.

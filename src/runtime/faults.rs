@@ -121,6 +121,12 @@ impl<T: Transport> Faulty<T> {
         let delayed = rng.random::<f64>() < self.cfg.delay_prob && self.cfg.delay_rounds > 0;
         let duplicated = rng.random::<f64>() < self.cfg.dup;
         self.latest_round = self.latest_round.max(m.round);
+        // Forget the copy counts of long-past rounds, so that a long soak stays small
+        // (a block of such a round seen again restarts its count).
+        if self.copies.len() > 4096 {
+            let horizon = self.latest_round.saturating_sub(64);
+            self.copies.retain(|k, _| k.1 >= horizon);
+        }
         (lost, delayed, duplicated)
     }
 }

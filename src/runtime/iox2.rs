@@ -13,7 +13,10 @@
 //!   subscribers for a bounded time before blocking (spin-then-block), or only busy-poll.
 //! - **Nothing is dropped silently**: subscriber buffers hold [`BUFFER`] samples, safe
 //!   overflow is off, and a publisher that cannot deliver for [`DELIVERY_TIMEOUT`]
-//!   (a peer stopped reading) fails with an error instead of overwriting.
+//!   (a peer stopped reading) fails with an error instead of overwriting. A tolerant
+//!   team ([`OnFull::Skip`]) instead gives up on that one subscriber after
+//!   [`SKIP_AFTER`] and delivers to the others: the stalled peer has lost the message
+//!   and repairs it, or rejoins, once it reads again.
 //! - **Sizing**: services are sized for the team (publishers, subscribers, nodes), with
 //!   [`EXTRA_TAPS`] spare subscribers on the block service for observers such as
 //!   `scripts/tap.py`.
@@ -37,6 +40,18 @@ pub const PREFIX: &[u8] = b"fedaif_";
 pub const BUFFER: usize = 256;
 /// How long a publisher waits for a full subscriber before it reports an error.
 pub const DELIVERY_TIMEOUT: Duration = Duration::from_secs(2);
+/// How long a tolerant publisher waits for a full subscriber before it skips it.
+pub const SKIP_AFTER: Duration = Duration::from_millis(10);
+
+/// What a publisher does when a subscriber's buffer stays full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OnFull {
+    /// Fail the publish after [`DELIVERY_TIMEOUT`] (strict teams: nothing is lost silently).
+    Fail,
+    /// Skip that subscriber after [`SKIP_AFTER`], deliver to the rest (tolerant teams).
+    Skip,
+}
+
 /// Spare subscribers on the block service for observers (taps).
 pub const EXTRA_TAPS: usize = 4;
 
@@ -135,6 +150,11 @@ impl Iox2 {
     /// Open the endpoint of `role` in the team `run` of `team` robots: create or open the
     /// services, the endpoint's publishers, subscribers and doorbell.
     pub fn open(run: &str, role: Role, team: usize) -> Result<Self, TransportError> {
+        Self::open_with(run, role, team, OnFull::Fail)
+    }
+
+    /// [`Iox2::open`] with the given behavior towards a subscriber that stops reading.
+    pub fn open_with(run: &str, role: Role, team: usize, on_full: OnFull) -> Result<Self, TransportError> {
         let cfg = config();
         let name = match role {
             Role::World => format!("fedaif-world-{run}"),
@@ -170,12 +190,10 @@ impl Iox2 {
             svc.publisher_builder()
                 .initial_max_slice_len(256)
                 .allocation_strategy(AllocationStrategy::PowerOfTwo)
-                .set_backpressure_handler(|i: &BackpressureInfo| {
-                    if i.elapsed_time > DELIVERY_TIMEOUT {
-                        BackpressureAction::DiscardDataAndFail
-                    } else {
-                        BackpressureAction::Retry
-                    }
+                .set_backpressure_handler(move |i: &BackpressureInfo| match on_full {
+                    OnFull::Fail if i.elapsed_time > DELIVERY_TIMEOUT => BackpressureAction::DiscardDataAndFail,
+                    OnFull::Skip if i.elapsed_time > SKIP_AFTER => BackpressureAction::DiscardData,
+                    _ => BackpressureAction::Retry,
                 })
                 .create()
                 .map_err(io("creating a publisher"))

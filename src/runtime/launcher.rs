@@ -15,7 +15,7 @@ use hdrhistogram::Histogram;
 use rand::Rng;
 
 use super::faults::{FaultConfig, Faulty};
-use super::iox2::{Iox2, Role, cleanup_dead_nodes};
+use super::iox2::{Iox2, OnFull, Role, cleanup_dead_nodes};
 use super::protocol::MAX_TEAM;
 use super::world::WorldReport;
 use super::{TeamSpec, run_robot, world::run_world_for};
@@ -113,7 +113,11 @@ pub struct FaultArgs {
 impl FaultArgs {
     /// Validate into a fault configuration (`None`: no faults).
     pub fn config(&self, team_seed: u64) -> anyhow::Result<Option<FaultConfig>> {
-        for (name, p) in [("--drop", self.drop), ("--delay-prob", self.delay_prob), ("--dup", self.dup)] {
+        for (name, p) in [
+            ("--drop", self.drop),
+            ("--delay-prob", self.delay_prob),
+            ("--dup", self.dup),
+        ] {
             if !(0.0..=1.0).contains(&p) {
                 bail!("{name} {p}: must be a probability from 0 to 1");
             }
@@ -371,7 +375,8 @@ pub fn world_main(args: &WorldArgs) -> anyhow::Result<()> {
         Some(s) => bail!("--stop-after {s}: must be a number of seconds, 0 or more"),
         None => None,
     };
-    let mut t = Iox2::open(&args.run, Role::World, spec.robots).context("opening the world's transport")?;
+    let mut t = Iox2::open_with(&args.run, Role::World, spec.robots, on_full(&spec))
+        .context("opening the world's transport")?;
     let report = run_world_for(&mut t, &spec, stop_after)?;
     drop(t);
     print_report(&mut std::io::stdout(), &spec, &report)?;
@@ -384,10 +389,18 @@ pub fn world_main(args: &WorldArgs) -> anyhow::Result<()> {
     if spec.tolerant {
         let failed = soak_failures(&spec, &report);
         if !failed.is_empty() {
-            bail!("after repair the team's beliefs are not the centralized posterior: {}", failed.join("; "));
+            bail!(
+                "after repair the team's beliefs are not the centralized posterior: {}",
+                failed.join("; ")
+            );
         }
     }
     Ok(())
+}
+
+/// A tolerant team skips a stalled subscriber instead of failing.
+fn on_full(spec: &TeamSpec) -> OnFull {
+    if spec.tolerant { OnFull::Skip } else { OnFull::Fail }
 }
 
 /// Tolerance for |η_robot − η_central| after repair: the f64 encoding carries every
@@ -409,14 +422,23 @@ pub fn soak_failures(spec: &TeamSpec, r: &WorldReport) -> Vec<String> {
             out.push(format!("trial {}: deviation {:.3e}", e.trial, e.max_deviation));
         }
         if !e.ledger_mismatch.is_empty() {
-            out.push(format!("trial {}: ledgers of robots {:?} differ from the data log", e.trial, e.ledger_mismatch));
+            out.push(format!(
+                "trial {}: ledgers of robots {:?} differ from the data log",
+                e.trial, e.ledger_mismatch
+            ));
         }
         if !e.improper.is_empty() {
-            out.push(format!("trial {}: improper beliefs at robots {:?}", e.trial, e.improper));
+            out.push(format!(
+                "trial {}: improper beliefs at robots {:?}",
+                e.trial, e.improper
+            ));
         }
     }
     if r.resilience.robots.improper > 0 {
-        out.push(format!("{} improper beliefs seen by robots", r.resilience.robots.improper));
+        out.push(format!(
+            "{} improper beliefs seen by robots",
+            r.resilience.robots.improper
+        ));
     }
     out
 }
@@ -433,7 +455,7 @@ pub fn robot_main(args: &RobotArgs) -> anyhow::Result<()> {
     if faults.is_some() && !spec.tolerant {
         bail!("fault injection (--drop, --delay, --dup, --reorder) needs --tolerate-faults");
     }
-    let t = Iox2::open(&args.run, Role::Robot(args.id), spec.robots)
+    let t = Iox2::open_with(&args.run, Role::Robot(args.id), spec.robots, on_full(&spec))
         .with_context(|| format!("opening robot {}'s transport", args.id))?;
     let counters = match faults {
         Some(cfg) => run_robot(&mut Faulty::new(t, args.id as u32, cfg), &spec, args.id)?,
@@ -494,7 +516,10 @@ pub fn soak_main(args: &SoakArgs) -> anyhow::Result<ExitCode> {
         bail!("--minutes {}: must be a positive number", args.minutes);
     }
     if !(args.kill_every.is_finite() && args.kill_every >= 0.0) {
-        bail!("--kill-every {}: must be a number of seconds, 0 for never", args.kill_every);
+        bail!(
+            "--kill-every {}: must be a number of seconds, 0 for never",
+            args.kill_every
+        );
     }
     let plan = SoakPlan {
         seconds: args.minutes * 60.0,
@@ -643,7 +668,9 @@ fn launch(
             break Ok(ExitCode::SUCCESS);
         }
         if let Some(at) = next_kill.filter(|at| Instant::now() >= *at) {
-            let victim = 1 + (crate::rng::stream(spec.seed, kills, 0, 0, crate::rng::Purpose::Faults).random_range(0..spec.robots));
+            let victim = 1
+                + (crate::rng::stream(spec.seed, kills, 0, 0, crate::rng::Purpose::Faults)
+                    .random_range(0..spec.robots));
             let p = &mut parties[victim];
             if p.status.is_none() {
                 let _ = p.child.kill();
@@ -763,7 +790,10 @@ fn print_resilience(out: &mut dyn Write, spec: &TeamSpec, r: &WorldReport) -> st
         .map(|(_, k)| k.blocks)
         .sum::<u64>()
         .saturating_sub(x.retransmitted_seen);
-    writeln!(out, "\nfaults and repair (robot counters summed over every robot process)")?;
+    writeln!(
+        out,
+        "\nfaults and repair (robot counters summed over every robot process)"
+    )?;
     writeln!(out, "  rounds {}, episodes {}", r.rounds, r.episodes.len())?;
     writeln!(
         out,

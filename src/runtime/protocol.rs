@@ -331,7 +331,8 @@ impl Control {
     /// `order_len` is 0).
     pub fn with_words(mut self, words: &[u64; WORDS]) -> Self {
         self.order_len = 0;
-        bytemuck::cast_slice_mut::<u16, u8>(&mut self.order).copy_from_slice(bytemuck::cast_slice(&words.map(u64::to_le)));
+        bytemuck::cast_slice_mut::<u16, u8>(&mut self.order)
+            .copy_from_slice(bytemuck::cast_slice(&words.map(u64::to_le)));
         self
     }
 

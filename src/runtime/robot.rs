@@ -290,7 +290,9 @@ fn publish_block(
 }
 
 fn send_ctl(t: &mut dyn Transport, c: Control) -> Result<(), TransportError> {
-    t.publish(Topic::Actions, CONTROL_LEN, &mut |buf| buf.copy_from_slice(c.as_bytes()))
+    t.publish(Topic::Actions, CONTROL_LEN, &mut |buf| {
+        buf.copy_from_slice(c.as_bytes())
+    })
 }
 
 /// One robot process's state across episodes.
@@ -402,7 +404,10 @@ impl Robot<'_> {
                 continue;
             };
             if let Some((_, entries)) = p.epistemic {
-                match self.rover.fold(usize::from(sender), local, SparseVec::from_pairs(entries)) {
+                match self
+                    .rover
+                    .fold(usize::from(sender), local, SparseVec::from_pairs(entries))
+                {
                     Ok(Admission::Added) => {}
                     Ok(Admission::Duplicate) => self.inbox.counters.duplicates += 1,
                     Err(_) => self.inbox.counters.rejected += 1,
@@ -431,7 +436,12 @@ impl Robot<'_> {
 
     /// Take in manifests, answer requests, and ask for what is missing.
     fn after_poll(&mut self, t: &mut dyn Transport) -> Result<(), RuntimeError> {
-        while let Some(k) = self.inbox.control.iter().position(|c| c.kind() == ControlKind::Manifest) {
+        while let Some(k) = self
+            .inbox
+            .control
+            .iter()
+            .position(|c| c.kind() == ControlKind::Manifest)
+        {
             let m = self.inbox.control.remove(k).expect("found");
             if self.local(m.round).is_some() {
                 self.expected.entry(m.round).or_insert((m.t_recv_ns, Instant::now()));
@@ -514,7 +524,12 @@ impl Robot<'_> {
     }
 
     /// Wait for the world's next message of one of `kinds`, and take it.
-    fn next_control(&mut self, t: &mut dyn Transport, kinds: &[ControlKind], what: &str) -> Result<Control, RuntimeError> {
+    fn next_control(
+        &mut self,
+        t: &mut dyn Transport,
+        kinds: &[ControlKind],
+        what: &str,
+    ) -> Result<Control, RuntimeError> {
         let deadline = Instant::now() + self.spec.phase_timeout;
         loop {
             if let Some(k) = self.inbox.control.iter().position(|c| kinds.contains(&c.kind())) {
@@ -528,8 +543,53 @@ impl Robot<'_> {
         }
     }
 
+    /// Handshake: say Hello until the world answers Start, then Ready. A Start with
+    /// `arg` 1 admits a robot mid-run (restarted, or `rejoin`ing after losing touch) at
+    /// round `round`; it starts that episode with the prior and repairs.
+    fn join(&mut self, t: &mut dyn Transport, rejoin: bool) -> Result<(), RuntimeError> {
+        let (id, team) = (self.id, self.spec.robots as u16);
+        self.inbox.joined = false;
+        let started = Instant::now();
+        // Tells this admission from an earlier one of the same robot (a restart).
+        let nonce = monotonic_ns() ^ u64::from(std::process::id()) << 48;
+        let start = loop {
+            let mut hello = Control::new(ControlKind::Hello, id as u16, team, 0, 0);
+            hello.t_send_ns = self.spec.fingerprint();
+            hello.t_recv_ns = nonce;
+            // The world sums the counters of every process, once each.
+            hello.arg = std::process::id() as i32;
+            send_ctl(t, hello)?;
+            let inbox = &mut self.inbox;
+            t.poll(Duration::from_millis(20), &mut |tp, b| inbox.take(tp, b))?;
+            if let Some(k) = self.inbox.control.iter().position(|c| c.kind() == ControlKind::Start) {
+                let s = self.inbox.control.remove(k).expect("found");
+                // Keep the manifests a rejoining robot is sent right after its Start.
+                self.inbox.control.retain(|c| c.kind() == ControlKind::Manifest);
+                break s;
+            }
+            if started.elapsed() > self.spec.startup_timeout {
+                return Err(RuntimeError::Timeout(format!("robot {id}: no Start from the world")));
+            }
+        };
+        let episode = u64::from(start.round / self.cfg.rounds());
+        if (start.arg == 1 || rejoin) && (!self.spec.tolerant || episode >= self.spec.episodes) {
+            return Err(RuntimeError::Protocol(format!(
+                "robot {id}: admitted mid-run at round {} outside a tolerant run of {} episodes",
+                start.round, self.spec.episodes
+            )));
+        }
+        self.begin_episode(episode, start.round);
+        self.inbox.joined = true;
+        send_ctl(t, Control::new(ControlKind::Ready, id as u16, team, start.round, 0))?;
+        Ok(())
+    }
+
     fn report(&self, kind: ControlKind, round: u32) -> Control {
-        let ids = self.rover.ledger().ids().map(|i| (i.round + self.inbox.first_round, i.sender));
+        let ids = self
+            .rover
+            .ledger()
+            .ids()
+            .map(|i| (i.round + self.inbox.first_round, i.sender));
         let digest = id_digest(ids);
         let words = self.inbox.counters.to_words(self.rover.ledger().len() as u64, digest);
         Control::new(kind, self.id as u16, self.spec.robots as u16, round, 0).with_words(&words)
@@ -579,43 +639,30 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
         last_request: None,
     };
 
-    // Start-up handshake: say Hello until the world answers Start, then Ready. A Start
-    // with `arg` 1 admits a robot that restarted mid-run, at round `round`.
-    let started = Instant::now();
-    // Tells this process from an earlier one of the same robot (a restart).
-    let nonce = monotonic_ns() ^ u64::from(std::process::id()) << 48;
-    let start = loop {
-        let mut hello = Control::new(ControlKind::Hello, id as u16, team, 0, 0);
-        hello.t_send_ns = spec.fingerprint();
-        hello.t_recv_ns = nonce;
-        send_ctl(t, hello)?;
-        let inbox = &mut me.inbox;
-        t.poll(Duration::from_millis(20), &mut |tp, b| inbox.take(tp, b))?;
-        if let Some(k) = me.inbox.control.iter().position(|c| c.kind() == ControlKind::Start) {
-            let s = me.inbox.control.remove(k).expect("found");
-            // Keep the manifests a rejoining robot is sent right after its Start.
-            me.inbox.control.retain(|c| c.kind() == ControlKind::Manifest);
-            break s;
+    // A tolerant robot that loses touch with the world (a phase times out, e.g. because
+    // the world presumed it dead) says Hello again and is admitted like a restarted one.
+    let mut rejoin = false;
+    loop {
+        me.join(t, rejoin)?;
+        match play(&mut me, t) {
+            Ok(()) => return Ok(me.inbox.counters),
+            Err(RuntimeError::Timeout(what)) if spec.tolerant => {
+                eprintln!("{what}; saying Hello to the world again");
+                rejoin = true;
+            }
+            Err(e) => return Err(e),
         }
-        if started.elapsed() > spec.startup_timeout {
-            return Err(RuntimeError::Timeout(format!("robot {id}: no Start from the world")));
-        }
-    };
-    let per_episode = u64::from(cfg.rounds());
-    let mut episode = 0u64;
-    if start.arg == 1 {
-        episode = u64::from(start.round) / per_episode;
-        if !spec.tolerant || episode >= spec.episodes {
-            return Err(RuntimeError::Protocol(format!(
-                "robot {id}: admitted mid-run at round {} outside a tolerant run of {} episodes",
-                start.round, spec.episodes
-            )));
-        }
-        me.begin_episode(episode, start.round);
     }
-    me.inbox.joined = true;
-    send_ctl(t, Control::new(ControlKind::Ready, id as u16, team, start.round, 0))?;
+}
 
+/// The rounds and episodes, from the robot's admission until the world's last Shutdown.
+fn play(me: &mut Robot<'_>, t: &mut dyn Transport) -> Result<(), RuntimeError> {
+    let spec = me.spec;
+    let cfg = me.cfg;
+    let id = me.id;
+    let team = spec.robots as u16;
+    let exact = me.exact;
+    let mut episode = u64::from(me.inbox.first_round / cfg.rounds());
     let phase = spec.phase_timeout;
     let coordinated = matches!(spec.arm.planning, Planning::Coordinated(_));
     let pcfg = match spec.arm.planning {
@@ -639,7 +686,7 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
             publish_block(t, &meta, Entries::Sparse(&snap), &mut me.inbox.counters)?;
             send_ctl(t, me.report(ControlKind::Bye, msg.round))?;
             if msg.arg != 0 {
-                return Ok(me.inbox.counters);
+                return Ok(());
             }
             episode += 1;
             me.begin_episode(episode, msg.round);
@@ -788,7 +835,10 @@ pub fn run_robot(t: &mut dyn Transport, spec: &TeamSpec, id: usize) -> Result<Ro
             if exact {
                 // The robot's own message goes through the inbox like a teammate's.
                 let own = me.inbox.realized.entry((round, id as u16)).or_default();
-                own.epistemic = Some((BlockKind::Realized, r.increment.iter().map(|(k, v)| (k as u32, v)).collect()));
+                own.epistemic = Some((
+                    BlockKind::Realized,
+                    r.increment.iter().map(|(k, v)| (k as u32, v)).collect(),
+                ));
                 own.resource = Some(r.resource());
             }
         }

@@ -143,7 +143,6 @@ pub struct Resilience {
     pub robots: RobotCounters,
 }
 
-
 struct Watch {
     schema: Schema,
     team: u16,
@@ -252,6 +251,9 @@ struct Member {
     nonce: u64,
     /// Restarted and waiting to be admitted at the next round start.
     pending: Option<u64>,
+    /// The process id of the admitted process and of the one waiting.
+    pid: i32,
+    pending_pid: i32,
     /// Counters last reported by the current process, and the sum over earlier ones.
     current: RobotCounters,
     earlier: RobotCounters,
@@ -281,7 +283,9 @@ impl Server<'_> {
     }
 
     fn alive(&self) -> Vec<u16> {
-        (0..self.team()).filter(|&r| self.members[usize::from(r)].alive).collect()
+        (0..self.team())
+            .filter(|&r| self.members[usize::from(r)].alive)
+            .collect()
     }
 
     fn presume_dead(&mut self, r: u16) {
@@ -314,7 +318,8 @@ impl Server<'_> {
                     )));
                 }
                 self.presume_dead(r);
-                self.members[usize::from(r)].pending = Some(hello.t_recv_ns);
+                let m = &mut self.members[usize::from(r)];
+                (m.pending, m.pending_pid) = (Some(hello.t_recv_ns), hello.arg);
             }
         }
         let requests = std::mem::take(&mut self.w.requests);
@@ -426,9 +431,13 @@ impl Server<'_> {
             };
             let m = &mut self.members[usize::from(r)];
             if ready && m.pending == Some(nonce) {
-                let last = std::mem::take(&mut m.current);
-                m.earlier.add(&last);
-                (m.alive, m.nonce, m.pending) = (true, nonce, None);
+                // A new process starts its counters from zero; one that only lost touch
+                // goes on counting.
+                if m.pending_pid != m.pid {
+                    let last = std::mem::take(&mut m.current);
+                    m.earlier.add(&last);
+                }
+                (m.alive, m.nonce, m.pid, m.pending) = (true, nonce, m.pending_pid, None);
                 self.res.recoveries += 1;
             }
         }
@@ -505,6 +514,7 @@ pub fn run_world_for(
                 c.y = start.1;
                 sv.send(t, c)?;
                 sv.members[usize::from(r)].nonce = hello.t_recv_ns;
+                sv.members[usize::from(r)].pid = hello.arg;
             }
             if sv.w.pop(ControlKind::Ready, r, None, None).is_some() {
                 ready.insert(r);
@@ -539,9 +549,7 @@ pub fn run_world_for(
                 .map(|&r| usize::from(r))
                 .filter(|&i| !world.has_exited(i))
                 .collect();
-            sv.res.skipped_slots += (0..n)
-                .filter(|&i| !world.has_exited(i) && !sv.members[i].alive)
-                .count() as u64;
+            sv.res.skipped_slots += (0..n).filter(|&i| !world.has_exited(i) && !sv.members[i].alive).count() as u64;
             if active.is_empty() || t0 >= cfg.horizon {
                 break;
             }
@@ -598,7 +606,9 @@ pub fn run_world_for(
                         Control::new(ControlKind::Step, *r, team, round, tt).with_step(&res, world.position(i)),
                     )?;
                 }
-                sv.w.hist.act_step.saturating_record(step_start.elapsed().as_nanos() as u64);
+                sv.w.hist
+                    .act_step
+                    .saturating_record(step_start.elapsed().as_nanos() as u64);
             }
             let done = sv.collect(
                 t,
@@ -613,7 +623,11 @@ pub fn run_world_for(
             }
             // Every robot that finished the round has published its realized message
             // before saying so: wait until the world has seen them, then announce.
-            let finished: Vec<u16> = order.iter().map(|&r| r as u16).filter(|r| done.contains_key(r)).collect();
+            let finished: Vec<u16> = order
+                .iter()
+                .map(|&r| r as u16)
+                .filter(|r| done.contains_key(r))
+                .collect();
             let wait_until = Instant::now() + spec.phase_timeout;
             while finished.iter().any(|&r| !sv.w.has_realized(r, round)) && Instant::now() < wait_until {
                 sv.pump(t, Duration::from_millis(5))?;
@@ -625,7 +639,8 @@ pub fn run_world_for(
             let mut m = Control::new(ControlKind::Manifest, ALL_ROBOTS, team, round, 0);
             m.t_recv_ns = mask;
             sv.send(t, m)?;
-            if coordinated && done.len() == order.len() {
+            // Latencies of complete rounds only (a robot that died took its timestamps with it).
+            if coordinated && order.iter().all(|r| done.contains_key(&(*r as u16))) {
                 let sends: Vec<u64> = order.iter().map(|r| done[&(*r as u16)].t_send_ns).collect();
                 if let Some(&last) = sends.last() {
                     sv.w.hist.commitment.saturating_record(last.saturating_sub(round_start));
@@ -655,13 +670,12 @@ pub fn run_world_for(
             sv.pump(t, Duration::from_millis(5))?;
         }
         let central = central_logodds(&cfg, &world);
-        let published: BTreeSet<(u32, u16)> = sv
-            .w
-            .archive
-            .keys()
-            .filter(|k| k.2 == BlockKind::Realized.code())
-            .map(|k| (k.0, k.1))
-            .collect();
+        let published: BTreeSet<(u32, u16)> =
+            sv.w.archive
+                .keys()
+                .filter(|k| k.2 == BlockKind::Realized.code())
+                .map(|k| (k.0, k.1))
+                .collect();
         let first = spec.global_round(e, 0);
         let published_central = central_logodds_where(&cfg, &world, |robot, local| {
             published.contains(&(first + local, robot as u16))
@@ -685,11 +699,12 @@ pub fn run_world_for(
         };
         for (r, c) in &byes {
             let (held, dig) = sv.note_counters(c);
-            let entries = sv
-                .w
-                .snapshots
-                .remove(&(end_round, *r))
-                .ok_or_else(|| RuntimeError::Protocol(format!("robot {r} sent no belief snapshot")))?;
+            let Some(entries) = sv.w.snapshots.remove(&(end_round, *r)) else {
+                if spec.tolerant {
+                    continue; // counted as a missing report
+                }
+                return Err(RuntimeError::Protocol(format!("robot {r} sent no belief snapshot")));
+            };
             let mut eta = vec![0.0; cfg.rocks];
             for (k, v) in entries {
                 eta[k as usize] = v;
@@ -709,7 +724,11 @@ pub fn run_world_for(
             report.reported.push(*r);
             report.final_eta.push(eta);
         }
-        report.kl = report.final_eta.iter().map(|eta| logodds_kl(&report.central, eta)).sum::<f64>()
+        report.kl = report
+            .final_eta
+            .iter()
+            .map(|eta| logodds_kl(&report.central, eta))
+            .sum::<f64>()
             / report.final_eta.len().max(1) as f64;
         sv.w.snapshots.retain(|k, _| k.0 > end_round);
         episodes.push(report);
