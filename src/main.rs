@@ -12,7 +12,7 @@ use fedaif::testbed::rocksample::{MAX_SIZE, RsConfig};
 
 /// fedaif: federated active inference with anticipated evidence.
 #[derive(Parser, Debug)]
-#[command(version, about, long_about = None)]
+#[command(version, about, long_about = None, args_override_self = true)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

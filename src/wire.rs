@@ -1105,6 +1105,54 @@ mod tests {
         assert!(buf.iter().all(|&b| b == 0xAA));
     }
 
+    /// Repair requests: robot ids may repeat, values are whole round numbers; anything
+    /// else is refused by the encoder and, on the wire, by the decoder.
+    #[test]
+    fn requests_carry_whole_rounds() {
+        let m = meta(FamilyKind::Finite, BlockKind::Request, Encoding::F64, 4);
+        let (idx, val) = ([0u16, 0, 3], [0.0, 4_294_967_295.0, 17.0]);
+        let mut buf = vec![0; block_len(3, Encoding::F64)];
+        encode_entries_into(&mut buf, &m, &idx, &val).unwrap();
+        let v = decode(&buf).unwrap();
+        assert_eq!(
+            v.iter().collect::<Vec<_>>(),
+            vec![(0, 0.0), (0, 4_294_967_295.0), (3, 17.0)]
+        );
+        let schema = Schema {
+            family: FamilyKind::Finite,
+            param_dim: 8,
+            contexts: 0,
+            unknowns: 8,
+            resources: 8,
+            team: 4,
+        };
+        assert!(decode_for(&buf, &schema).is_ok());
+        assert!(matches!(
+            decode_for(&buf, &Schema { team: 3, ..schema }),
+            Err(WireError::DimensionMismatch { .. })
+        ));
+        for bad in [1.5, -1.0, 4_294_967_296.0, f64::NAN] {
+            let mut out = vec![0xAA; block_len(1, Encoding::F64)];
+            let e = encode_entries_into(&mut out, &m, &[1], &[bad]).unwrap_err();
+            assert!(
+                matches!(e, WireError::BadRound { position: 0, .. } | WireError::NonFinite { .. }),
+                "{bad}: {e:?}"
+            );
+            // The same value written onto the wire by hand is refused on receipt.
+            let mut wire = buf.clone();
+            let voff = values_offset(3);
+            wire[voff + 16..voff + 24].copy_from_slice(&bad.to_le_bytes());
+            let e = decode(&wire).unwrap_err();
+            assert!(
+                matches!(
+                    e,
+                    WireError::BadRound { position: 2, .. } | WireError::NonFinite { position: 2, .. }
+                ),
+                "{bad}: {e:?}"
+            );
+        }
+    }
+
     #[test]
     fn encoder_checks_values_after_f32_rounding() {
         let m = meta(FamilyKind::Finite, BlockKind::PlannedReadings, Encoding::F32, 2);

@@ -82,6 +82,7 @@ fn run_team_with_faults(spec: &TeamSpec, faults: Option<FaultConfig>) -> fedaif:
             .into_iter()
             .enumerate()
             .map(|(i, t)| {
+                let faults = faults.clone();
                 s.spawn(move || match faults {
                     Some(cfg) => run_robot(&mut Faulty::new(t, i as u32, cfg), spec, i),
                     None => run_robot(&mut { t }, spec, i),
@@ -132,6 +133,7 @@ fn lost_late_duplicated_blocks_are_repaired() {
         };
         let faults = FaultConfig {
             drop: 0.2,
+            link_drop: Default::default(),
             delay_prob: 0.2,
             delay_rounds: 2,
             dup: 0.1,
@@ -166,5 +168,95 @@ fn lost_late_duplicated_blocks_are_repaired() {
         }
         assert_eq!(robots.improper, 0);
         assert_eq!(r.resilience.crashes, 0);
+    }
+}
+
+/// A conflicting replay of a realized message (same sender and round, other content)
+/// and a block of a round far in the future, injected by a fourth party while a strict
+/// team runs: each is refused by every robot and counted by the world by cause, and no
+/// belief changes (the run still equals the in-process experiment bit for bit).
+#[test]
+fn replayed_and_far_future_blocks_change_no_belief() {
+    use fedaif::family::SparseVec;
+    use fedaif::runtime::Transport;
+    use fedaif::wire::{self, BlockKind, BlockMeta};
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    let spec = &spec("CF-CP-exact", 3, 1);
+    let mut subs = vec![vec![Topic::Actions, Topic::Blocks]];
+    subs.extend((0..spec.robots).map(|_| vec![Topic::Control, Topic::Blocks]));
+    subs.push(vec![Topic::Blocks]); // the intruder
+    let mut ends = InProc::team(&subs);
+    let mut intruder = ends.pop().unwrap();
+    let robots: Vec<InProc> = ends.drain(1..).collect();
+    let mut world_end = ends.pop().unwrap();
+    let done = AtomicBool::new(false);
+    let (report, injected) = std::thread::scope(|s| {
+        let handles: Vec<_> = robots
+            .into_iter()
+            .enumerate()
+            .map(|(i, mut t)| s.spawn(move || run_robot(&mut t, spec, i)))
+            .collect();
+        let tap = s.spawn(|| {
+            let mut injected = Vec::new();
+            while !done.load(Ordering::Relaxed) {
+                let mut seen: Vec<Vec<u8>> = Vec::new();
+                intruder
+                    .poll(Duration::from_millis(5), &mut |_, b| seen.push(b.to_vec()))
+                    .unwrap();
+                for b in seen {
+                    let m = wire::decode(&b).unwrap().meta();
+                    if m.kind == BlockKind::Realized && m.round == 1 && injected.is_empty() {
+                        // Replay robot m.sender's realized message of round 1 with a changed value.
+                        let forged = BlockMeta { ..m };
+                        let inc = SparseVec::from_parts(vec![0], vec![3.25]).unwrap();
+                        let replay = wire::encode(&forged, &inc).unwrap();
+                        let future = wire::encode(
+                            &BlockMeta {
+                                round: m.round + 1000,
+                                ..m
+                            },
+                            &inc,
+                        )
+                        .unwrap();
+                        for msg in [replay, future] {
+                            intruder
+                                .publish(Topic::Blocks, msg.len(), &mut |buf| buf.copy_from_slice(&msg))
+                                .unwrap();
+                        }
+                        injected.push(m.sender);
+                    }
+                }
+            }
+            injected
+        });
+        let report = run_world(&mut world_end, spec).expect("world");
+        for h in handles {
+            h.join().unwrap().expect("robot");
+        }
+        done.store(true, Ordering::Relaxed);
+        (report, tap.join().unwrap())
+    });
+    assert_eq!(injected.len(), 1, "the intruder saw a round-1 message");
+    assert_eq!(
+        report.rejected_by_cause.get("ConflictingReplay"),
+        Some(&1),
+        "{:?}",
+        report.rejected_by_cause
+    );
+    assert_eq!(report.rejected_by_cause.get("FarFuture"), Some(&1));
+    assert_eq!(report.rejected_blocks, 2);
+    // Every robot refused both: the replay as a conflict, the other as too far ahead.
+    assert_eq!(report.resilience.robots.rejected, 3);
+    assert_eq!(report.resilience.robots.future, 3);
+    let ep = &report.episodes[0];
+    let mut last = None;
+    let m = run_trial_traced(&spec.config(), spec.seed, ep.trial, &spec.arm, &mut |r| {
+        last = Some(r.clone())
+    });
+    assert_eq!(ep.reward, m.reward);
+    let last = last.unwrap();
+    for (i, eta) in ep.final_eta.iter().enumerate() {
+        assert_eq!(eta, &last.eta[i], "robot {i}");
     }
 }

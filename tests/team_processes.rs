@@ -259,6 +259,13 @@ fn bad_arguments_are_refused_with_a_message() {
         (vec!["team", "--map", "7x"], "--map"),
         (vec!["robot", "--run", "x", "--id", "7", "--robots", "3"], "--id 7"),
         (vec!["world", "--run", "bad/run"], "--run"),
+        (vec!["team", "--drop", "0.1"], "--tolerate-faults"),
+        (vec!["team", "--tolerate-faults", "--arm", "NF-NP"], "exact fusion"),
+        (vec!["soak", "--minutes", "0"], "--minutes"),
+        (vec!["soak", "--drop", "1.5"], "--drop"),
+        (vec!["soak", "--kill-every", "-1"], "--kill-every"),
+        (vec!["soak", "--link-drop", "0:9:0.5"], "--link-drop"),
+        (vec!["soak", "--wait-ms", "0"], "--wait-ms"),
     ] {
         let out = Command::new(exe()).args(&args).output().unwrap();
         assert!(!out.status.success(), "{args:?} succeeded");

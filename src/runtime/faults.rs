@@ -18,10 +18,13 @@ use crate::rng::{Purpose, stream};
 use crate::wire;
 
 /// What to inject on each link.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct FaultConfig {
     /// Probability that a block is lost.
     pub drop: f64,
+    /// Per link: the loss probability of blocks from a given sender at this receiver,
+    /// instead of `drop`.
+    pub link_drop: BTreeMap<u16, f64>,
     /// Probability that a (not lost) block is delayed.
     pub delay_prob: f64,
     /// By how many rounds a delayed block is late: it is delivered once a block of a
@@ -40,6 +43,7 @@ impl FaultConfig {
     pub fn none() -> Self {
         Self {
             drop: 0.0,
+            link_drop: BTreeMap::new(),
             delay_prob: 0.0,
             delay_rounds: 0,
             dup: 0.0,
@@ -117,7 +121,8 @@ impl<T: Transport> Faulty<T> {
         *copy += 1;
         let key = (u64::from(m.sender) << 40) ^ (u64::from(m.kind.code()) << 32) ^ u64::from(*copy);
         let mut rng = stream(self.cfg.seed, key, self.receiver, m.round, Purpose::Faults);
-        let lost = rng.random::<f64>() < self.cfg.drop;
+        let drop = self.cfg.link_drop.get(&m.sender).copied().unwrap_or(self.cfg.drop);
+        let lost = rng.random::<f64>() < drop;
         let delayed = rng.random::<f64>() < self.cfg.delay_prob && self.cfg.delay_rounds > 0;
         let duplicated = rng.random::<f64>() < self.cfg.dup;
         self.latest_round = self.latest_round.max(m.round);
@@ -247,17 +252,21 @@ mod tests {
     fn faults_are_seeded_and_replay_exactly() {
         let cfg = FaultConfig {
             drop: 0.2,
+            link_drop: BTreeMap::new(),
             delay_prob: 0.3,
             delay_rounds: 2,
             dup: 0.1,
             reorder: true,
             seed: 42,
         };
-        let (a, sa) = run(cfg);
-        let (b, sb) = run(cfg);
+        let (a, sa) = run(cfg.clone());
+        let (b, sb) = run(cfg.clone());
         assert_eq!(a, b, "same seed, same deliveries in the same order");
         assert_eq!(sa, sb);
-        let (c, _) = run(FaultConfig { seed: 43, ..cfg });
+        let (c, _) = run(FaultConfig {
+            seed: 43,
+            ..cfg.clone()
+        });
         assert_ne!(a, c);
         // Rates near the configured ones (400 blocks).
         assert!((50..=110).contains(&sa.dropped), "{sa:?}");
@@ -265,6 +274,20 @@ mod tests {
         assert_eq!(a.len() as u64, sa.seen - sa.dropped + sa.duplicated);
         // Delayed blocks arrive after blocks of later rounds.
         assert!(a.windows(2).any(|w| w[1].1 + 1 < w[0].1), "no block arrived late");
+    }
+
+    /// A per-link loss overrides the run's: here every block from sender 2 is lost and
+    /// nothing else is.
+    #[test]
+    fn per_link_loss() {
+        let cfg = FaultConfig {
+            link_drop: [(2u16, 1.0)].into_iter().collect(),
+            ..FaultConfig::none()
+        };
+        let (a, s) = run(cfg);
+        assert_eq!(s.dropped, 100);
+        assert!(a.iter().all(|(sender, _)| *sender != 2));
+        assert_eq!(a.len(), 300);
     }
 
     #[test]

@@ -108,11 +108,16 @@ pub struct FaultArgs {
     /// Seed of the fault decisions (default: the team's seed).
     #[arg(long)]
     pub fault_seed: Option<u64>,
+    /// Loss on one link instead of --drop: FROM:TO:P (blocks from robot FROM lost at
+    /// robot TO with probability P); repeat for more links.
+    #[arg(long, value_name = "FROM:TO:P")]
+    pub link_drop: Vec<String>,
 }
 
 impl FaultArgs {
-    /// Validate into a fault configuration (`None`: no faults).
-    pub fn config(&self, team_seed: u64) -> anyhow::Result<Option<FaultConfig>> {
+    /// Validate into the fault configuration of robot `receiver` of a team of `team`
+    /// (`None`: no faults).
+    pub fn config(&self, team_seed: u64, receiver: usize, team: usize) -> anyhow::Result<Option<FaultConfig>> {
         for (name, p) in [
             ("--drop", self.drop),
             ("--delay-prob", self.delay_prob),
@@ -122,7 +127,30 @@ impl FaultArgs {
                 bail!("{name} {p}: must be a probability from 0 to 1");
             }
         }
+        let mut link_drop = std::collections::BTreeMap::new();
+        for l in &self.link_drop {
+            let parts: Vec<&str> = l.split(':').collect();
+            let parsed = match parts[..] {
+                [f, t, p] => f
+                    .parse::<u16>()
+                    .ok()
+                    .zip(t.parse::<usize>().ok())
+                    .zip(p.parse::<f64>().ok()),
+                _ => None,
+            };
+            let ok = |((f, t), p): &((u16, usize), f64)| usize::from(*f) < team && *t < team && (0.0..=1.0).contains(p);
+            let Some(((from, to), p)) = parsed.filter(ok) else {
+                bail!(
+                    "--link-drop {l:?}: expected FROM:TO:P with robot ids below {team} and a probability P from 0 to 1"
+                );
+            };
+            if to == receiver {
+                link_drop.insert(from, p);
+            }
+        }
+        let any_link = !self.link_drop.is_empty();
         let cfg = FaultConfig {
+            link_drop,
             drop: self.drop,
             delay_prob: if self.delay > 0 { self.delay_prob } else { 0.0 },
             delay_rounds: self.delay,
@@ -130,7 +158,7 @@ impl FaultArgs {
             reorder: self.reorder,
             seed: self.fault_seed.unwrap_or(team_seed),
         };
-        let none = cfg.drop == 0.0 && cfg.delay_prob == 0.0 && cfg.dup == 0.0 && !cfg.reorder;
+        let none = cfg.drop == 0.0 && cfg.delay_prob == 0.0 && cfg.dup == 0.0 && !cfg.reorder && !any_link;
         Ok((!none).then_some(cfg))
     }
 
@@ -150,6 +178,9 @@ impl FaultArgs {
         }
         if let Some(seed) = self.fault_seed {
             a.extend(["--fault-seed".into(), seed.to_string()]);
+        }
+        for l in &self.link_drop {
+            a.extend(["--link-drop".into(), l.clone()]);
         }
         a
     }
@@ -328,11 +359,11 @@ pub struct SoakArgs {
     /// Outputs.
     pub out: OutputArgs,
     /// Minutes to run (the episode under way when the time is up is finished).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
     pub minutes: f64,
     /// Kill a robot (SIGKILL, chosen by the seed) every this many seconds and restart it
     /// (0: never).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub kill_every: f64,
     /// Run identifier (default: from the launcher's pid and the clock).
     #[arg(long)]
@@ -451,7 +482,7 @@ pub fn robot_main(args: &RobotArgs) -> anyhow::Result<()> {
     if args.id >= spec.robots {
         bail!("--id {}: the team has robots 0 to {}", args.id, spec.robots - 1);
     }
-    let faults = args.faults.config(spec.seed)?;
+    let faults = args.faults.config(spec.seed, args.id, spec.robots)?;
     if faults.is_some() && !spec.tolerant {
         bail!("fault injection (--drop, --delay, --dup, --reorder) needs --tolerate-faults");
     }
@@ -498,7 +529,7 @@ fn stop_all(parties: &mut [Party], grace: Duration) {
 /// Entry point of `fedaif team`: start the world and the robots, wait, stop them all.
 pub fn team_main(args: &LaunchArgs) -> anyhow::Result<ExitCode> {
     let spec = args.team.spec()?;
-    if args.faults.config(spec.seed)?.is_some() && !spec.tolerant {
+    if args.faults.config(spec.seed, 0, spec.robots)?.is_some() && !spec.tolerant {
         bail!("fault injection (--drop, --delay, --dup, --reorder) needs --tolerate-faults");
     }
     launch(&args.team, &args.faults, &args.out, args.run.as_deref(), None)
@@ -511,7 +542,7 @@ pub fn soak_main(args: &SoakArgs) -> anyhow::Result<ExitCode> {
     // Episodes until the time is up (the world ends the run).
     team.episodes = 1_000_000;
     team.spec()?;
-    args.faults.config(team.seed)?;
+    args.faults.config(team.seed, 0, team.robots)?;
     if !(args.minutes.is_finite() && args.minutes > 0.0) {
         bail!("--minutes {}: must be a positive number", args.minutes);
     }

@@ -193,7 +193,6 @@ impl Inbox {
                         return;
                     }
                     let key = (meta.round, meta.sender);
-                    let entries = || view.iter().collect::<Vec<(u32, f64)>>();
                     match meta.kind {
                         BlockKind::Request => {
                             let wanted = view.iter().map(|(s, r)| (s as u16, r as u32)).collect();
@@ -208,10 +207,8 @@ impl Inbox {
                                 return;
                             }
                             let p = self.anticipated.entry(key).or_default();
-                            if meta.kind == BlockKind::ResourceChange {
-                                p.resource = Some(SparseVec::from_pairs(entries()));
-                            } else {
-                                p.epistemic = Some((meta.kind, entries()));
+                            if !first_copy_wins(p, meta.kind, &view, &mut self.counters) {
+                                return;
                             }
                         }
                         // Realized pieces of every sender are kept, this robot's own
@@ -222,10 +219,8 @@ impl Inbox {
                                 return;
                             }
                             let p = self.realized.entry(key).or_default();
-                            if meta.kind == BlockKind::ResourceRealized {
-                                p.resource = Some(SparseVec::from_pairs(entries()));
-                            } else {
-                                p.epistemic = Some((meta.kind, entries()));
+                            if !first_copy_wins(p, meta.kind, &view, &mut self.counters) {
+                                return;
                             }
                         }
                         BlockKind::Snapshot | BlockKind::PlannedVisits => return,
@@ -237,6 +232,29 @@ impl Inbox {
             Topic::Actions => {}
         }
     }
+}
+
+/// Put a block's entries into the piece of `p` it fills, unless that piece is already
+/// there: a repeat of the same content is a duplicate, different content under the same
+/// (sender, round, kind) a conflicting replay that is refused. The first copy wins, as
+/// in the ledger. Returns whether the block was taken.
+fn first_copy_wins(p: &mut Pending, kind: BlockKind, view: &wire::BlockView<'_>, c: &mut RobotCounters) -> bool {
+    let entries: Vec<(u32, f64)> = view.iter().collect();
+    let resource = matches!(kind, BlockKind::ResourceChange | BlockKind::ResourceRealized);
+    let same = if resource {
+        p.resource
+            .as_ref()
+            .map(|r| r.iter().map(|(k, v)| (k as u32, v)).eq(entries.iter().copied()))
+    } else {
+        p.epistemic.as_ref().map(|(k, e)| *k == kind && *e == entries)
+    };
+    match same {
+        Some(true) => c.duplicates += 1,
+        Some(false) => c.rejected += 1,
+        None if resource => p.resource = Some(SparseVec::from_pairs(entries)),
+        None => p.epistemic = Some((kind, entries)),
+    }
+    same.is_none()
 }
 
 /// The entries of a block to publish.
