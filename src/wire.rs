@@ -574,6 +574,36 @@ fn check_values<I: Iterator<Item = f64>>(values: I, rule: ValueRule) -> bool {
     }
 }
 
+/// Whether every index is below `dim` and each index is above (or, with `repeats`, not
+/// below) the one before, over a slice: one branch-free pass over adjacent pairs, without
+/// loop-carried state, which the compiler vectorizes. Nondecreasing indices are all below
+/// `dim` exactly when the last one is, so the range needs no pass of its own.
+fn check_index_slice<T: Copy + Ord + Into<u32>>(idx: &[T], dim: u32, repeats: bool) -> bool {
+    let in_range = idx.last().is_none_or(|&i| i.into() < dim);
+    let pairs = idx.iter().zip(idx.get(1..).unwrap_or_default());
+    let ordered = if repeats {
+        pairs.fold(true, |ok, (a, b)| ok & (b >= a))
+    } else {
+        pairs.fold(true, |ok, (a, b)| ok & (b > a))
+    };
+    in_range & ordered
+}
+
+/// [`check_values`] over a slice of `f64` (vectorized); the values must already be as on
+/// the wire.
+fn check_value_slice(values: &[f64], rule: ValueRule) -> bool {
+    match rule {
+        ValueRule::Free => values.iter().fold(true, |ok, &v| ok & v.is_finite()),
+        ValueRule::Count => values.iter().fold(true, |ok, &v| ok & v.is_finite() & (v >= 0.0)),
+        ValueRule::Accuracy => values.iter().fold(true, |ok, &v| ok & (v > 0.0) & (v < 1.0)),
+    }
+}
+
+/// [`check_values`] over a slice of `f32` wire values, widened to `f64` (vectorized).
+fn check_f32_slice(values: &[f32], rule: ValueRule) -> bool {
+    check_values(values.iter().map(|&v| f64::from(v)), rule)
+}
+
 /// Checks on the metadata alone: dimension, kind for family, count.
 fn check_meta(meta: &BlockMeta, count: usize) -> Result<(), WireError> {
     if !meta.kind.allowed_for(meta.family) {
@@ -609,38 +639,34 @@ fn wire_value(encoding: Encoding, position: usize, value: f64) -> Result<f64, Wi
     }
 }
 
-/// Validate then write; `entries` is iterated twice.
-fn encode_iter<I>(buf: &mut [u8], meta: &BlockMeta, count: usize, entries: I) -> Result<usize, WireError>
-where
-    I: Iterator<Item = (u32, f64)> + Clone,
-{
+/// Validate then write, from parallel index and value slices (`idx.len() == val.len()`).
+fn encode_slices<T: Copy + Ord + Into<u32>>(
+    buf: &mut [u8],
+    meta: &BlockMeta,
+    idx: &[T],
+    val: &[f64],
+) -> Result<usize, WireError> {
+    debug_assert_eq!(idx.len(), val.len());
+    let count = idx.len();
     let count32 = u32::try_from(count).map_err(|_| WireError::CountTooLarge { count })?;
     check_meta(meta, count)?;
     let needed = block_len(count, meta.encoding);
     if buf.len() != needed {
         return Err(WireError::BufferSize { needed, got: buf.len() });
     }
-    let on_wire = |(index, value): (u32, f64)| match meta.encoding {
-        Encoding::F64 => (index, value),
-        Encoding::F32 => (index, f64::from(value as f32)),
-    };
-    // The common case, checked in branch-free passes; the exact error comes from the
-    // entry-by-entry check below.
+    // The common case, checked in branch-free passes over the slices; the exact error
+    // comes from the entry-by-entry check below.
     let limit = meta.dim.min(MAX_DIM);
-    let in_range = entries.clone().fold(true, |ok, (index, _)| ok & (index < limit));
-    let pairs = entries.clone().zip(entries.clone().skip(1));
-    let ordered = if meta.kind.allows_repeats() {
-        pairs.fold(true, |ok, ((a, _), (b, _))| ok & (b >= a))
-    } else {
-        pairs.fold(true, |ok, ((a, _), (b, _))| ok & (b > a))
+    let rule = value_rule(meta.family, meta.kind);
+    let indices = check_index_slice(idx, limit, meta.kind.allows_repeats());
+    let values = match meta.encoding {
+        Encoding::F64 => check_value_slice(val, rule),
+        Encoding::F32 => check_values(val.iter().map(|&v| f64::from(v as f32)), rule),
     };
-    let values = check_values(
-        entries.clone().map(|e| on_wire(e).1),
-        value_rule(meta.family, meta.kind),
-    );
-    if !(in_range && ordered && values) {
+    if !(indices && values) {
         let mut checker = EntryChecker::new(meta);
-        for (position, (index, value)) in entries.clone().enumerate() {
+        for (position, (&index, &value)) in idx.iter().zip(val).enumerate() {
+            let index = index.into();
             if index > u32::from(u16::MAX) {
                 return Err(WireError::IndexTooLarge { position, index });
             }
@@ -666,18 +692,19 @@ where
     head.copy_from_slice(bytemuck::bytes_of(&header));
     let (idx_region, val_region) = rest.split_at_mut(values_offset(count) - HEADER_LEN);
     let (idx_bytes, padding) = idx_region.split_at_mut(2 * count);
-    for (dst, (index, _)) in idx_bytes.chunks_exact_mut(2).zip(entries.clone()) {
-        dst.copy_from_slice(&(index as u16).to_le_bytes());
+    // Every index fits in a u16 (checked above: below `limit` ≤ 2^16).
+    for (dst, &index) in idx_bytes.chunks_exact_mut(2).zip(idx) {
+        dst.copy_from_slice(&(index.into() as u16).to_le_bytes());
     }
     padding.fill(0);
     match meta.encoding {
         Encoding::F64 => {
-            for (dst, (_, value)) in val_region.chunks_exact_mut(8).zip(entries) {
+            for (dst, value) in val_region.chunks_exact_mut(8).zip(val) {
                 dst.copy_from_slice(&value.to_le_bytes());
             }
         }
         Encoding::F32 => {
-            for (dst, (_, value)) in val_region.chunks_exact_mut(4).zip(entries) {
+            for (dst, &value) in val_region.chunks_exact_mut(4).zip(val) {
                 dst.copy_from_slice(&(value as f32).to_le_bytes());
             }
         }
@@ -692,8 +719,7 @@ where
 /// wire (after `f32` rounding), so a block that encodes also decodes; on error `buf` is
 /// left untouched.
 pub fn encode_into(buf: &mut [u8], meta: &BlockMeta, entries: &SparseVec) -> Result<usize, WireError> {
-    let pairs = entries.indices().iter().copied().zip(entries.values().iter().copied());
-    encode_iter(buf, meta, entries.nnz(), pairs)
+    encode_slices(buf, meta, entries.indices(), entries.values())
 }
 
 /// Write a block from parallel `u16` index and value slices into `buf` (exactly
@@ -705,8 +731,7 @@ pub fn encode_entries_into(buf: &mut [u8], meta: &BlockMeta, idx: &[u16], val: &
             values: val.len(),
         });
     }
-    let pairs = idx.iter().map(|&i| u32::from(i)).zip(val.iter().copied());
-    encode_iter(buf, meta, idx.len(), pairs)
+    encode_slices(buf, meta, idx, val)
 }
 
 /// The block for `entries` in a new buffer (convenience over [`encode_into`]).
@@ -803,6 +828,23 @@ impl<'a> BlockView<'a> {
         ) else {
             return false;
         };
+        let rule = value_rule(m.family, m.kind);
+        // Fast path: the block sits at an address where its indices and values are
+        // aligned (always so in an iceoryx2 sample, whose payload is 8-byte aligned), and
+        // the machine is little-endian, so the wire arrays are read as native slices.
+        if cfg!(target_endian = "little") {
+            let values = match m.encoding {
+                Encoding::F64 => bytemuck::try_cast_slice::<u8, f64>(val)
+                    .ok()
+                    .map(|v| check_value_slice(v, rule)),
+                Encoding::F32 => bytemuck::try_cast_slice::<u8, f32>(val)
+                    .ok()
+                    .map(|v| check_f32_slice(v, rule)),
+            };
+            if let (Ok(idx), Some(values)) = (bytemuck::try_cast_slice::<u8, u16>(idx), values) {
+                return check_index_slice(idx, m.dim, m.kind.allows_repeats()) & values;
+            }
+        }
         let index = |c: &[u8]| u32::from(u16::from_le_bytes([c[0], c[1]]));
         // Every index in range; each index above (or, where repeats are allowed, not
         // below) the one before: adjacent pairs, no loop-carried state.
@@ -816,7 +858,6 @@ impl<'a> BlockView<'a> {
         } else {
             pairs.fold(true, |ok, (a, b)| ok & (index(b) > index(a)))
         };
-        let rule = value_rule(m.family, m.kind);
         let values = match m.encoding {
             Encoding::F64 => check_values(
                 val.chunks_exact(8)
@@ -935,7 +976,8 @@ mod tests {
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig::with_cases(4096))]
         /// The branch-free fast path accepts exactly the blocks the entry-by-entry checker
-        /// accepts, for every kind, family and encoding, on arbitrary entry bytes.
+        /// accepts, for every kind, family and encoding, on arbitrary entry bytes, both
+        /// for an aligned block (slices) and for one at an odd address (bytes).
         #[test]
         fn fast_validation_agrees_with_the_exact_checker(
             kind in 1u8..=7,
@@ -987,6 +1029,11 @@ mod tests {
             let mut checker = EntryChecker::new(&view.meta);
             let exact = view.iter().enumerate().all(|(p, (i, v))| checker.check(p, i, v).is_ok());
             proptest::prop_assert_eq!(view.entries_ok_bulk(), exact);
+            // The same block one byte off its alignment: the byte-by-byte bulk path.
+            let mut shifted = vec![0u8; buf.len() + 1];
+            shifted[1..].copy_from_slice(&buf);
+            let odd = parse_header(&shifted[1..]).expect("the same header");
+            proptest::prop_assert_eq!(odd.entries_ok_bulk(), exact);
         }
     }
 
