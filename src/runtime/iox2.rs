@@ -9,8 +9,10 @@
 //!   place from the received sample.
 //! - **Wake-ups**: every endpoint owns a doorbell event service `fedaif/<run>/bell/<name>`
 //!   and blocks on its listener; a publisher rings the bells of the endpoints the message
-//!   is for, so an idle process uses no CPU. Opt-in ([`Iox2::set_spin`]): busy-poll the
-//!   subscribers for a bounded time before blocking (spin-then-block), or only busy-poll.
+//!   is for (every subscriber of the topic, or only the addressees given to
+//!   [`Transport::publish_to`]), so an idle process uses no CPU. Opt-in
+//!   ([`Iox2::set_spin`]): busy-poll the subscribers for a bounded time before blocking
+//!   (spin-then-block), or only busy-poll.
 //! - **Nothing is dropped silently**: subscriber buffers hold [`BUFFER`] samples, safe
 //!   overflow is off, and a publisher that cannot deliver for [`DELIVERY_TIMEOUT`]
 //!   (a peer stopped reading) fails with an error instead of overwriting.
@@ -29,7 +31,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 
-use super::transport::{Topic, Transport, TransportError};
+use super::transport::{Addressee, Topic, Transport, TransportError};
 
 /// The file prefix of every fedaif node and service.
 pub const PREFIX: &[u8] = b"fedaif_";
@@ -296,8 +298,16 @@ impl Iox2 {
     }
 }
 
-impl Transport for Iox2 {
-    fn publish(&mut self, topic: Topic, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<(), TransportError> {
+impl Iox2 {
+    /// Loan `len` bytes on `topic`, let `fill` write them, send, then ring the doorbell of
+    /// every endpoint `k` (index into `bells`) subscribed to `topic` for which `ring(k)`.
+    fn send(
+        &mut self,
+        topic: Topic,
+        len: usize,
+        fill: &mut dyn FnMut(&mut [u8]),
+        ring: impl Fn(usize) -> bool,
+    ) -> Result<(), TransportError> {
         let publisher = self
             .publishers
             .iter()
@@ -316,19 +326,45 @@ impl Transport for Iox2 {
         // message over them; the `Transport::publish` contract is that it writes every byte.
         let sample = unsafe { sample.assume_init() };
         sample.send().map_err(io("sending a sample"))?;
-        let me = self.own_bell;
-        let ring = |k: usize| {
-            if Some(k) == me {
-                return Ok(());
-            }
-            self.bells[k].notify().map(|_| ()).map_err(io("ringing a doorbell"))
+        // The endpoints subscribed to the topic: the world (0) and the robots (1..=team).
+        let subscribed = match topic {
+            Topic::Actions => 0..=0,
+            Topic::Control => 1..=self.team,
+            Topic::Blocks => 0..=self.team,
         };
-        match topic {
-            Topic::Actions => ring(0)?,
-            Topic::Control => (1..=self.team).try_for_each(ring)?,
-            Topic::Blocks => (0..=self.team).try_for_each(ring)?,
+        for k in subscribed {
+            if Some(k) != self.own_bell && ring(k) {
+                self.bells[k].notify().map_err(io("ringing a doorbell"))?;
+            }
         }
         Ok(())
+    }
+}
+
+impl Transport for Iox2 {
+    fn publish(&mut self, topic: Topic, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<(), TransportError> {
+        self.send(topic, len, fill, |_| true)
+    }
+
+    /// Rings only the doorbells of the addressees (that subscribe to `topic`); robots
+    /// outside the team are an error, before anything is sent.
+    fn publish_to(
+        &mut self,
+        topic: Topic,
+        to: &[Addressee],
+        len: usize,
+        fill: &mut dyn FnMut(&mut [u8]),
+    ) -> Result<(), TransportError> {
+        let team = self.team;
+        if let Some(Addressee::Robot(i)) = to.iter().find(|a| matches!(a, Addressee::Robot(i) if *i >= team)) {
+            return Err(TransportError::Io(format!("no robot {i} in a team of {team}")));
+        }
+        self.send(topic, len, fill, |k| {
+            to.iter().any(|a| match a {
+                Addressee::World => k == 0,
+                Addressee::Robot(i) => k == 1 + i,
+            })
+        })
     }
 
     fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {

@@ -22,7 +22,7 @@ use std::time::Duration;
 use thiserror::Error;
 
 pub use robot::{RobotCounters, run_robot};
-pub use transport::{InProc, Topic, Transport, TransportError};
+pub use transport::{Addressee, InProc, Topic, Transport, TransportError};
 pub use world::{WorldReport, run_world};
 
 use crate::experiment::Arm;

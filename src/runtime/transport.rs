@@ -34,11 +34,36 @@ pub enum TransportError {
     Interrupted,
 }
 
+/// An endpoint a message is meant for, in a wake-up hint ([`Transport::publish_to`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Addressee {
+    /// The world server.
+    World,
+    /// Robot `i`.
+    Robot(usize),
+}
+
 /// One endpoint of a team's transport.
 pub trait Transport {
     /// Publish a message of `len` bytes on `topic`; `fill` writes it in place (every
     /// byte). The publishing endpoint does not receive its own message.
     fn publish(&mut self, topic: Topic, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<(), TransportError>;
+
+    /// [`Transport::publish`], with a hint of whom the message is for: it is delivered
+    /// exactly as by `publish` (every endpoint subscribed to `topic` receives it), but a
+    /// transport may wake only the endpoints in `to` that subscribe to `topic`; the others
+    /// find it at their next wake-up or poll. Use it when no one outside `to` needs to
+    /// react to the message promptly. The default ignores the hint and calls `publish`.
+    fn publish_to(
+        &mut self,
+        topic: Topic,
+        to: &[Addressee],
+        len: usize,
+        fill: &mut dyn FnMut(&mut [u8]),
+    ) -> Result<(), TransportError> {
+        let _ = to;
+        self.publish(topic, len, fill)
+    }
 
     /// Wait up to `timeout` for messages on the endpoint's topics and hand each to `on`
     /// (borrowed, valid only during the call). Returns the number delivered.
