@@ -4,12 +4,13 @@
 //!
 //! - **fedaif**: two [`Iox2`] endpoints (robots 0 and 1 of a team of 2) exchanging real
 //!   wire blocks on the block topic: encoded in place into the loan by
-//!   [`Transport::publish`], validated with [`wire::decode`] on receipt (including each
-//!   endpoint's own blocks, which the block topic delivers back to it, as the runtime does).
+//!   [`Transport::publish_to`] addressed to the peer (only its doorbell is rung),
+//!   validated with [`wire::decode`] on receipt. The block topic also delivers each
+//!   endpoint's own blocks back to it; `Iox2` skips them by publisher id, as in the runtime.
 //! - **raw**: a minimal iceoryx2 0.10 `[u8]` publisher/subscriber pair per direction plus
 //!   an event notifier/listener pair (blocking mode only), no fedaif code: the payload is
-//!   written once with `loan_slice_uninit` + `write_from_slice`; the receiver reads the
-//!   8-byte sequence number.
+//!   written once with `loan_slice_uninit` + `write_from_slice`; the receiver reads every
+//!   byte once ([`read_all`]) and takes the 8-byte sequence number.
 //! - **crossbeam**: two threads of one process and two bounded crossbeam channels; a
 //!   buffer moves back and forth and each side writes the payload into it once per hop.
 //!
@@ -26,7 +27,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, bail};
 use crossbeam_channel::{Receiver, Sender, TryRecvError, bounded};
 use fedaif::runtime::iox2::{Iox2, Role};
-use fedaif::runtime::{Topic, Transport};
+use fedaif::runtime::{Addressee, Topic, Transport};
 use fedaif::wire;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -128,12 +129,28 @@ fn measure(p: &HopParams, mut exchange: impl FnMut(usize, u32, bool) -> Result<(
 
 /// Encode a block in place into the transport's loan and publish it.
 pub fn fedaif_send(t: &mut dyn Transport, sender: u16, round: u32, idx: &[u16], val: &[f64]) -> Result<()> {
+    fedaif_send_to(t, &[], sender, round, idx, val)
+}
+
+/// [`fedaif_send`] with an addressee hint ([`Transport::publish_to`]); `to` empty: no
+/// hint, every subscriber's doorbell is rung.
+pub fn fedaif_send_to(
+    t: &mut dyn Transport,
+    to: &[Addressee],
+    sender: u16,
+    round: u32,
+    idx: &[u16],
+    val: &[f64],
+) -> Result<()> {
     let m = meta(sender, round);
     let len = wire::block_len(idx.len(), common::ENCODING);
     let mut r = Ok(0);
-    t.publish(Topic::Blocks, len, &mut |buf| {
-        r = wire::encode_entries_into(buf, &m, idx, val)
-    })?;
+    let mut fill = |buf: &mut [u8]| r = wire::encode_entries_into(buf, &m, idx, val);
+    if to.is_empty() {
+        t.publish(Topic::Blocks, len, &mut fill)?;
+    } else {
+        t.publish_to(Topic::Blocks, to, len, &mut fill)?;
+    }
     r?;
     Ok(())
 }
@@ -194,16 +211,19 @@ pub fn fedaif(p: HopParams) -> Result<()> {
     let mut t = fedaif_open(&p.run, me, 2, 2, p.wait.fedaif())?;
     if me == 0 {
         let blocks: Vec<_> = p.entries.iter().map(|&c| entries(c)).collect();
+        // Each block is for the peer only: the world's doorbell (no world runs here) and
+        // any other endpoint's are left alone.
+        let peer = [Addressee::Robot(1)];
         let result = measure(&p, |k, seq, first| {
             let (idx, val) = &blocks[k];
-            fedaif_send(&mut t, 0, seq, idx, val)?;
+            fedaif_send_to(&mut t, &peer, 0, seq, idx, val)?;
             // The first ping is repeated until answered (the peer's ports may still connect).
             let patience = if first { Duration::from_millis(200) } else { ANSWER };
             let give_up = Instant::now() + SETUP;
             loop {
                 match fedaif_recv(&mut t, Instant::now() + patience, &|s, r| s == 1 && r == seq)? {
                     Some(_) => return Ok(()),
-                    None if first && Instant::now() < give_up => fedaif_send(&mut t, 0, seq, idx, val)?,
+                    None if first && Instant::now() < give_up => fedaif_send_to(&mut t, &peer, 0, seq, idx, val)?,
                     None => bail!("fedaif pinger: no answer to ping {seq}"),
                 }
             }
@@ -222,7 +242,7 @@ pub fn fedaif(p: HopParams) -> Result<()> {
                 return Ok(());
             }
             let (idx, val) = cache.entry(count).or_insert_with(|| entries(count));
-            fedaif_send(&mut t, 1, round, idx, val)?;
+            fedaif_send_to(&mut t, &[Addressee::Robot(0)], 1, round, idx, val)?;
         }
     }
 }
@@ -321,6 +341,10 @@ impl RawEnd {
         loop {
             if let Some(s) = self.subscriber.receive().map_err(err("receive"))? {
                 let b = s.payload();
+                // Read every byte once, as any receiver that uses the message must (fedaif's
+                // validates it): the cost of moving the payload to this core is then paid
+                // by both variants.
+                std::hint::black_box(read_all(b));
                 let seq = u64::from_le_bytes(b[..8].try_into().expect("8 bytes"));
                 return Ok(Some((seq, b.len())));
             }
@@ -341,6 +365,13 @@ impl RawEnd {
             }
         }
     }
+}
+
+/// A fold over every byte of `b` (8 at a time, vectorized): what reading a message costs.
+pub fn read_all(b: &[u8]) -> u64 {
+    let words = b.chunks_exact(8);
+    let tail = words.remainder().iter().fold(0u64, |a, &x| a ^ u64::from(x));
+    words.fold(tail, |a, w| a ^ u64::from_le_bytes(w.try_into().unwrap_or([0; 8])))
 }
 
 pub fn raw(p: HopParams) -> Result<()> {
