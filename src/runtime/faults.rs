@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use rand::Rng;
 
-use super::transport::{Topic, Transport, TransportError};
+use super::transport::{Addressee, Topic, Transport, TransportError};
 use crate::rng::{Purpose, stream};
 use crate::wire;
 
@@ -139,6 +139,16 @@ impl<T: Transport> Faulty<T> {
 impl<T: Transport> Transport for Faulty<T> {
     fn publish(&mut self, topic: Topic, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<(), TransportError> {
         self.inner.publish(topic, len, fill)
+    }
+
+    fn publish_to(
+        &mut self,
+        topic: Topic,
+        to: &[Addressee],
+        len: usize,
+        fill: &mut dyn FnMut(&mut [u8]),
+    ) -> Result<(), TransportError> {
+        self.inner.publish_to(topic, to, len, fill)
     }
 
     fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {

@@ -26,7 +26,7 @@ use std::collections::{BTreeMap, VecDeque};
 use std::time::{Duration, Instant};
 
 use super::protocol::{ALL_ROBOTS, CONTROL_LEN, Control, ControlKind, WORDS, id_digest, monotonic_ns};
-use super::transport::{Topic, Transport, TransportError};
+use super::transport::{Addressee, Topic, Transport, TransportError};
 use super::{RuntimeError, TeamSpec};
 use crate::experiment::Planning;
 use crate::family::{ConjugateFamily, FamilyKind, Finite, FinitePlan, Reading, SparseVec};
@@ -275,6 +275,17 @@ fn publish_block(
     entries: Entries<'_>,
     counters: &mut RobotCounters,
 ) -> Result<(), RuntimeError> {
+    publish_block_to(t, None, meta, entries, counters)
+}
+
+/// [`publish_block`], waking only `to` when given (see [`Transport::publish_to`]).
+fn publish_block_to(
+    t: &mut dyn Transport,
+    to: Option<&[Addressee]>,
+    meta: &BlockMeta,
+    entries: Entries<'_>,
+    counters: &mut RobotCounters,
+) -> Result<(), RuntimeError> {
     let count = match &entries {
         Entries::Sparse(s) => s.nnz(),
         Entries::Readings(r) => r.len(),
@@ -282,7 +293,7 @@ fn publish_block(
     };
     let len = wire::block_len(count, meta.encoding);
     let mut result: Result<usize, WireError> = Ok(0);
-    t.publish(Topic::Blocks, len, &mut |buf| {
+    let mut fill = |buf: &mut [u8]| {
         result = match &entries {
             Entries::Sparse(s) => wire::encode_into(buf, meta, s),
             Entries::Readings(r) => {
@@ -301,7 +312,11 @@ fn publish_block(
         if result.is_err() {
             buf.fill(0);
         }
-    })?;
+    };
+    match to {
+        Some(to) => t.publish_to(Topic::Blocks, to, len, &mut fill)?,
+        None => t.publish(Topic::Blocks, len, &mut fill)?,
+    }
     result.map_err(|e| RuntimeError::Protocol(format!("encoding a {} block: {e}", meta.kind.name())))?;
     counters.sent += 1;
     Ok(())
@@ -548,7 +563,7 @@ impl Robot<'_> {
         kinds: &[ControlKind],
         what: &str,
     ) -> Result<Control, RuntimeError> {
-        let deadline = Instant::now() + self.spec.phase_timeout;
+        let deadline = Instant::now() + self.control_patience();
         loop {
             if let Some(k) = self.inbox.control.iter().position(|c| kinds.contains(&c.kind())) {
                 return Ok(self.inbox.control.remove(k).expect("found"));
@@ -600,6 +615,17 @@ impl Robot<'_> {
         self.inbox.joined = true;
         send_ctl(t, Control::new(ControlKind::Ready, id as u16, team, start.round, 0))?;
         Ok(())
+    }
+
+    /// How long to wait for the world's next message. A tolerant world may itself wait
+    /// a phase timeout for a dead robot (and another for its realized message) before it
+    /// goes on, so its robots wait longer before they conclude they lost touch.
+    fn control_patience(&self) -> Duration {
+        if self.spec.tolerant {
+            self.spec.phase_timeout * 3
+        } else {
+            self.spec.phase_timeout
+        }
     }
 
     fn report(&self, kind: ControlKind, round: u32) -> Control {
@@ -802,12 +828,22 @@ fn play(me: &mut Robot<'_>, t: &mut dyn Transport) -> Result<(), RuntimeError> {
                     Some(Epistemic::Mean(s)) => (BlockKind::Anticipated, Entries::Sparse(s)),
                     None => (BlockKind::Anticipated, Entries::Sparse(&empty)),
                 };
+                // Only the next robot in the order acts on the anticipated message now
+                // (the later ones find it when their own predecessor wakes them): the
+                // first piece wakes no one, the second wakes the successor.
+                let next: Vec<Addressee> = order
+                    .iter()
+                    .skip_while(|&&r| r != id)
+                    .nth(1)
+                    .map(|&r| Addressee::Robot(r))
+                    .into_iter()
+                    .collect();
                 let meta = me.meta(kind, id as u16, round);
-                publish_block(t, &meta, entries, &mut me.inbox.counters)?;
+                publish_block_to(t, Some(&[]), &meta, entries, &mut me.inbox.counters)?;
                 let res = c.message.resource.as_ref().unwrap_or(&empty);
                 done.t_send_ns = monotonic_ns();
                 let meta = me.meta(BlockKind::ResourceChange, id as u16, round);
-                publish_block(t, &meta, Entries::Sparse(res), &mut me.inbox.counters)?;
+                publish_block_to(t, Some(&next), &meta, Entries::Sparse(res), &mut me.inbox.counters)?;
             }
             // Act.
             for step in 0..cfg.period {
@@ -821,7 +857,7 @@ fn play(me: &mut Robot<'_>, t: &mut dyn Transport) -> Result<(), RuntimeError> {
                     Control::new(ControlKind::Act, id as u16, team, round, tt).with_action(a),
                 )?;
                 let is_answer = |c: &Control| c.kind() == ControlKind::Step && c.t == tt && c.round == round;
-                let deadline = Instant::now() + phase;
+                let deadline = Instant::now() + me.control_patience();
                 let step_msg = loop {
                     if let Some(k) = me.inbox.control.iter().position(is_answer) {
                         break me.inbox.control.remove(k).expect("found");

@@ -22,7 +22,7 @@ use hdrhistogram::Histogram;
 
 use super::protocol::{ALL_ROBOTS, CONTROL_LEN, Control, ControlKind, id_digest, monotonic_ns};
 use super::robot::{FUTURE_ROUNDS, RobotCounters};
-use super::transport::{Topic, Transport};
+use super::transport::{Addressee, Topic, Transport};
 use super::{RuntimeError, TeamSpec};
 use crate::experiment::rocksample::{central_logodds, central_logodds_where, commit_order, logodds_kl};
 use crate::family::{ConjugateFamily, Finite};
@@ -273,8 +273,19 @@ struct Server<'s> {
 }
 
 impl Server<'_> {
+    /// Send a control message; one addressed to a robot wakes only that robot.
     fn send(&self, t: &mut dyn Transport, c: Control) -> Result<(), RuntimeError> {
-        t.publish(Topic::Control, CONTROL_LEN, &mut |b| b.copy_from_slice(c.as_bytes()))?;
+        let mut fill = |b: &mut [u8]| b.copy_from_slice(c.as_bytes());
+        if c.robot == ALL_ROBOTS {
+            t.publish(Topic::Control, CONTROL_LEN, &mut fill)?;
+        } else {
+            t.publish_to(
+                Topic::Control,
+                &[Addressee::Robot(usize::from(c.robot))],
+                CONTROL_LEN,
+                &mut fill,
+            )?;
+        }
         Ok(())
     }
 
@@ -413,7 +424,8 @@ impl Server<'_> {
                 (m.t_recv_ns, m.arg) = (mask, 1);
                 self.send(t, m)?;
             }
-            let deadline = Instant::now() + self.spec.phase_timeout;
+            // Half a phase: the robots already admitted are waiting for the round start.
+            let deadline = Instant::now() + self.spec.phase_timeout / 2;
             let ready = loop {
                 if let Some(k) = self
                     .w
