@@ -12,7 +12,8 @@ use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 
 use super::common::{self, STOP, entries, now_ns};
-use super::hop::{fedaif_linger, fedaif_open, fedaif_recv, fedaif_send};
+use super::hop::{fedaif_linger, fedaif_open, fedaif_recv, fedaif_send, fedaif_send_to};
+use fedaif::runtime::Addressee;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ChainParams {
@@ -38,6 +39,9 @@ pub fn robot(p: ChainParams) -> Result<()> {
     let (idx, val) = entries(p.entries);
     let me = p.id as u16;
     let last = (p.n - 1) as u16;
+    // As in the runtime, a robot's block wakes only the next robot of the chain (the
+    // last one's wakes robot 0); every robot still receives every block.
+    let next = [Addressee::Robot((p.id + 1) % p.n)];
     let mut out = ChainResult::default();
     let answer = Duration::from_secs(10);
     if p.id == 0 {
@@ -47,13 +51,13 @@ pub fn robot(p: ChainParams) -> Result<()> {
             round += 1;
             let first = round == 1;
             let t0 = now_ns();
-            fedaif_send(&mut t, me, round, &idx, &val)?;
+            fedaif_send_to(&mut t, &next, me, round, &idx, &val)?;
             let patience = if first { Duration::from_millis(200) } else { answer };
             let give_up = Instant::now() + super::hop::SETUP;
             loop {
                 match fedaif_recv(&mut t, Instant::now() + patience, &|s, r| s == last && r == round)? {
                     Some(_) => break,
-                    None if first && Instant::now() < give_up => fedaif_send(&mut t, me, round, &idx, &val)?,
+                    None if first && Instant::now() < give_up => fedaif_send_to(&mut t, &next, me, round, &idx, &val)?,
                     None => bail!("chain: robot 0 got no block of round {round} from robot {last}"),
                 }
             }
@@ -81,7 +85,7 @@ pub fn robot(p: ChainParams) -> Result<()> {
             }
             // Robot 0's repeats of round 1 are answered once.
             done = round;
-            fedaif_send(&mut t, me, round, &idx, &val)?;
+            fedaif_send_to(&mut t, &next, me, round, &idx, &val)?;
             if round as usize > p.warmup {
                 out.t_ns.push(t1);
             }

@@ -723,9 +723,13 @@ fn play(me: &mut Robot<'_>, t: &mut dyn Transport) -> Result<(), RuntimeError> {
         if msg.kind() == ControlKind::Shutdown {
             // End of an episode: finish the repair, report the belief; exit after the last.
             // (Within half a phase, so that the report reaches a world that waits a phase.)
-            me.wait(t, phase / 2, true, &|| "repair at the end of the episode".into(), &|r| {
-                r.missing(usize::MAX, false).is_empty()
-            })?;
+            me.wait(
+                t,
+                phase / 2,
+                true,
+                &|| "repair at the end of the episode".into(),
+                &|r| r.missing(usize::MAX, false).is_empty(),
+            )?;
             let snap = SparseVec::from_dense(me.rover.eta());
             let meta = me.meta(BlockKind::Snapshot, id as u16, msg.round);
             publish_block(t, &meta, Entries::Sparse(&snap), &mut me.inbox.counters)?;
