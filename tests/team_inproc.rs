@@ -28,23 +28,7 @@ fn spec(arm: &str, robots: usize, episodes: u64) -> TeamSpec {
 }
 
 fn run_team(spec: &TeamSpec) -> fedaif::runtime::WorldReport {
-    let mut subs = vec![vec![Topic::Actions, Topic::Blocks]];
-    subs.extend((0..spec.robots).map(|_| vec![Topic::Control, Topic::Blocks]));
-    let mut ends = InProc::team(&subs);
-    let robots: Vec<InProc> = ends.drain(1..).collect();
-    let mut world_end = ends.pop().unwrap();
-    std::thread::scope(|s| {
-        let handles: Vec<_> = robots
-            .into_iter()
-            .enumerate()
-            .map(|(i, mut t)| s.spawn(move || run_robot(&mut t, spec, i)))
-            .collect();
-        let report = run_world(&mut world_end, spec).expect("world");
-        for h in handles {
-            h.join().unwrap().expect("robot");
-        }
-        report
-    })
+    run_team_with_faults(spec, None)
 }
 
 #[test]
