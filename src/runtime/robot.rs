@@ -767,9 +767,13 @@ fn play(me: &mut Robot<'_>, t: &mut dyn Transport) -> Result<(), RuntimeError> {
         if me_active {
             // Plan on every realized message announced so far (tolerant: wait a little
             // for the ones still missing, asking for them, then go on without).
-            me.wait(t, spec.wait.min(phase), true, &|| "realized messages".into(), &|r| {
-                r.missing(1, false).is_empty()
-            })?;
+            me.wait(
+                t,
+                if spec.tolerant { spec.wait } else { phase },
+                true,
+                &|| "realized messages".into(),
+                &|r| r.missing(1, false).is_empty(),
+            )?;
             me.rover.begin_round(local, (msg.x, msg.y));
             let before: Vec<u16> = if coordinated {
                 order.iter().take_while(|&&r| r != id).map(|&r| r as u16).collect()
