@@ -244,3 +244,38 @@ fn replayed_and_far_future_blocks_change_no_belief() {
         assert_eq!(eta, &last.eta[i], "robot {i}");
     }
 }
+
+/// With the compact f32 encoding a robot folds its own increments as its teammates
+/// decode them, so after repair every robot holds the same bits, no retransmission of a
+/// robot's own message conflicts with what it holds, and the belief is the centralized
+/// posterior up to f32 rounding.
+#[test]
+fn f32_teams_hold_the_same_bits_after_repair() {
+    let spec = TeamSpec {
+        tolerant: true,
+        wait: Duration::from_millis(30),
+        encoding: Encoding::F32,
+        ..spec("CF-CP-exact", 3, 3)
+    };
+    let faults = FaultConfig {
+        drop: 0.3,
+        dup: 0.2,
+        reorder: true,
+        seed: 21,
+        ..FaultConfig::none()
+    };
+    let r = run_team_with_faults(&spec, Some(faults));
+    assert!(r.resilience.robots.retransmitted > 0);
+    assert_eq!(r.resilience.robots.rejected, 0, "{:?}", r.resilience.robots);
+    for ep in &r.episodes {
+        for eta in &ep.final_eta {
+            assert_eq!(eta, &ep.final_eta[0]);
+        }
+        assert!(ep.ledger_mismatch.is_empty());
+        assert!(
+            ep.max_deviation > 0.0 && ep.max_deviation < 1e-4,
+            "{}",
+            ep.max_deviation
+        );
+    }
+}

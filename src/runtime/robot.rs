@@ -322,6 +322,22 @@ fn publish_block_to(
     Ok(())
 }
 
+/// A realized message with its values as they travel in `encoding`.
+fn as_sent(r: Realized, encoding: Encoding) -> Realized {
+    match encoding {
+        Encoding::F64 => r,
+        Encoding::F32 => Realized {
+            increment: SparseVec::from_pairs(
+                r.increment
+                    .iter()
+                    .map(|(k, v)| (k as u32, f64::from(v as f32)))
+                    .collect(),
+            ),
+            consumed: r.consumed,
+        },
+    }
+}
+
 fn send_ctl(t: &mut dyn Transport, c: Control) -> Result<(), TransportError> {
     t.publish(Topic::Actions, CONTROL_LEN, &mut |buf| {
         buf.copy_from_slice(c.as_bytes())
@@ -890,7 +906,9 @@ fn play(me: &mut Robot<'_>, t: &mut dyn Transport) -> Result<(), RuntimeError> {
                 me.rover.observe(&res, cell);
             }
             // Publish the realized increment and consumption.
-            let r = me.rover.realized();
+            // The robot's own message as its teammates decode it (f32 rounds), so that
+            // every robot holds the same bits.
+            let r = as_sent(me.rover.realized(), spec.encoding);
             let meta = me.meta(BlockKind::Realized, id as u16, round);
             publish_block(t, &meta, Entries::Sparse(&r.increment), &mut me.inbox.counters)?;
             let meta = me.meta(BlockKind::ResourceRealized, id as u16, round);
@@ -947,7 +965,7 @@ fn play(me: &mut Robot<'_>, t: &mut dyn Transport) -> Result<(), RuntimeError> {
                 })
                 .collect();
             if me_active {
-                msgs.push((id, me.rover.realized()));
+                msgs.push((id, as_sent(me.rover.realized(), spec.encoding)));
             }
             let refs: Vec<(usize, &Realized)> = msgs.iter().map(|(s, m)| (*s, m)).collect();
             me.inbox.counters.rejected += me.rover.fuse(local, &refs) as u64;
