@@ -172,6 +172,15 @@ impl Encoding {
         self as u8
     }
 
+    /// `value` as a receiver reads it back: unchanged in `f64`, rounded to nearest in
+    /// `f32` (infinite if it overflows `f32`, which the encoder refuses).
+    pub fn round_trip(self, value: f64) -> f64 {
+        match self {
+            Self::F64 => value,
+            Self::F32 => f64::from(value as f32),
+        }
+    }
+
     /// Bytes per value: 8 or 4.
     pub fn value_size(self) -> usize {
         match self {
@@ -629,12 +638,7 @@ fn check_index_slice<T: Copy + Ord + Into<u32>>(idx: &[T], dim: u32, repeats: bo
 /// [`check_values`] over a slice of `f64` (vectorized); the values must already be as on
 /// the wire.
 fn check_value_slice(values: &[f64], rule: ValueRule) -> bool {
-    match rule {
-        ValueRule::Free => values.iter().fold(true, |ok, &v| ok & v.is_finite()),
-        ValueRule::Count => values.iter().fold(true, |ok, &v| ok & v.is_finite() & (v >= 0.0)),
-        ValueRule::Accuracy => values.iter().fold(true, |ok, &v| ok & (v > 0.0) & (v < 1.0)),
-        ValueRule::Round => values.iter().fold(true, |ok, &v| ok & is_round_number(v)),
-    }
+    check_values(values.iter().copied(), rule)
 }
 
 /// [`check_values`] over a slice of `f32` wire values, widened to `f64` (vectorized).
@@ -664,17 +668,11 @@ fn wire_value(encoding: Encoding, position: usize, value: f64) -> Result<f64, Wi
     if !value.is_finite() {
         return Err(WireError::NonFinite { position, value });
     }
-    match encoding {
-        Encoding::F64 => Ok(value),
-        Encoding::F32 => {
-            let narrow = value as f32;
-            if narrow.is_infinite() {
-                Err(WireError::F32Overflow { position, value })
-            } else {
-                Ok(f64::from(narrow))
-            }
-        }
+    let on_wire = encoding.round_trip(value);
+    if on_wire.is_infinite() {
+        return Err(WireError::F32Overflow { position, value });
     }
+    Ok(on_wire)
 }
 
 /// Validate then write, from parallel index and value slices (`idx.len() == val.len()`).
@@ -699,7 +697,7 @@ fn encode_slices<T: Copy + Ord + Into<u32>>(
     let indices = check_index_slice(idx, limit, meta.kind.allows_repeats());
     let values = match meta.encoding {
         Encoding::F64 => check_value_slice(val, rule),
-        Encoding::F32 => check_values(val.iter().map(|&v| f64::from(v as f32)), rule),
+        Encoding::F32 => check_values(val.iter().map(|&v| Encoding::F32.round_trip(v)), rule),
     };
     if !(indices && values) {
         let mut checker = EntryChecker::new(meta);

@@ -330,7 +330,7 @@ fn as_sent(r: Realized, encoding: Encoding) -> Realized {
             increment: SparseVec::from_pairs(
                 r.increment
                     .iter()
-                    .map(|(k, v)| (k as u32, f64::from(v as f32)))
+                    .map(|(k, v)| (k as u32, encoding.round_trip(v)))
                     .collect(),
             ),
             consumed: r.consumed,
