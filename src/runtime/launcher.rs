@@ -115,9 +115,10 @@ pub struct FaultArgs {
 }
 
 impl FaultArgs {
-    /// Validate into the fault configuration of robot `receiver` of a team of `team`
-    /// (`None`: no faults).
-    pub fn config(&self, team_seed: u64, receiver: usize, team: usize) -> anyhow::Result<Option<FaultConfig>> {
+    /// Validate into the fault configuration of robot `receiver` of the team `spec`
+    /// (`None`: no faults). Faults need a tolerant team.
+    pub fn config(&self, spec: &TeamSpec, receiver: usize) -> anyhow::Result<Option<FaultConfig>> {
+        let (team_seed, team) = (spec.seed, spec.robots);
         for (name, p) in [
             ("--drop", self.drop),
             ("--delay-prob", self.delay_prob),
@@ -159,6 +160,9 @@ impl FaultArgs {
             seed: self.fault_seed.unwrap_or(team_seed),
         };
         let none = cfg.drop == 0.0 && cfg.delay_prob == 0.0 && cfg.dup == 0.0 && !cfg.reorder && !any_link;
+        if !none && !spec.tolerant {
+            bail!("fault injection (--drop, --delay, --dup, --reorder, --link-drop) needs --tolerate-faults");
+        }
         Ok((!none).then_some(cfg))
     }
 
@@ -482,10 +486,7 @@ pub fn robot_main(args: &RobotArgs) -> anyhow::Result<()> {
     if args.id >= spec.robots {
         bail!("--id {}: the team has robots 0 to {}", args.id, spec.robots - 1);
     }
-    let faults = args.faults.config(spec.seed, args.id, spec.robots)?;
-    if faults.is_some() && !spec.tolerant {
-        bail!("fault injection (--drop, --delay, --dup, --reorder) needs --tolerate-faults");
-    }
+    let faults = args.faults.config(&spec, args.id)?;
     let t = Iox2::open_with(&args.run, Role::Robot(args.id), spec.robots, on_full(&spec))
         .with_context(|| format!("opening robot {}'s transport", args.id))?;
     let counters = match faults {
@@ -529,9 +530,7 @@ fn stop_all(parties: &mut [Party], grace: Duration) {
 /// Entry point of `fedaif team`: start the world and the robots, wait, stop them all.
 pub fn team_main(args: &LaunchArgs) -> anyhow::Result<ExitCode> {
     let spec = args.team.spec()?;
-    if args.faults.config(spec.seed, 0, spec.robots)?.is_some() && !spec.tolerant {
-        bail!("fault injection (--drop, --delay, --dup, --reorder) needs --tolerate-faults");
-    }
+    args.faults.config(&spec, 0)?;
     launch(&args.team, &args.faults, &args.out, args.run.as_deref(), None)
 }
 
@@ -541,8 +540,7 @@ pub fn soak_main(args: &SoakArgs) -> anyhow::Result<ExitCode> {
     team.tolerate_faults = true;
     // Episodes until the time is up (the world ends the run).
     team.episodes = 1_000_000;
-    team.spec()?;
-    args.faults.config(team.seed, 0, team.robots)?;
+    args.faults.config(&team.spec()?, 0)?;
     if !(args.minutes.is_finite() && args.minutes > 0.0) {
         bail!("--minutes {}: must be a positive number", args.minutes);
     }
