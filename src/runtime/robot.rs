@@ -399,18 +399,21 @@ impl Robot<'_> {
         (local < self.cfg.rounds()).then_some(local)
     }
 
-    fn holds(&self, sender: u16, round: u32) -> bool {
+    /// Whether the ledger holds (sender, round)'s realized increment.
+    fn has_increment(&self, sender: u16, round: u32) -> bool {
         self.local(round)
             .is_some_and(|l| self.rover.ledger().contains(&IncrementId::realized(sender, l)))
-            && self.resources.contains_key(&(round, sender))
+    }
+
+    /// Whether both pieces of (sender, round)'s realized message are folded in.
+    fn holds(&self, sender: u16, round: u32) -> bool {
+        self.has_increment(sender, round) && self.resources.contains_key(&(round, sender))
     }
 
     /// Whether both pieces of (sender, round)'s realized message are held or waiting to be folded.
     fn has_or_pending(&self, sender: u16, round: u32) -> bool {
         let pending = self.inbox.realized.get(&(round, sender));
-        let local = self.local(round);
-        let inc = local.is_some_and(|l| self.rover.ledger().contains(&IncrementId::realized(sender, l)))
-            || pending.is_some_and(|p| p.epistemic.is_some());
+        let inc = self.has_increment(sender, round) || pending.is_some_and(|p| p.epistemic.is_some());
         let res = self.resources.contains_key(&(round, sender)) || pending.is_some_and(|p| p.resource.is_some());
         inc && res
     }
@@ -537,9 +540,6 @@ impl Robot<'_> {
     fn pump(&mut self, t: &mut dyn Transport, timeout: Duration) -> Result<(), RuntimeError> {
         let inbox = &mut self.inbox;
         t.poll(timeout, &mut |tp, b| inbox.take(tp, b))?;
-        let f = t.fault_stats();
-        let c = &mut self.inbox.counters;
-        (c.dropped, c.delayed, c.duplicated) = (f.dropped, f.delayed, f.duplicated);
         self.after_poll(t)
     }
 
@@ -644,7 +644,12 @@ impl Robot<'_> {
         }
     }
 
-    fn report(&self, kind: ControlKind, round: u32) -> Control {
+    /// A `RoundDone` or `Bye` carrying the counters, with the transport's fault
+    /// injector's taken in now.
+    fn report(&mut self, t: &dyn Transport, kind: ControlKind, round: u32) -> Control {
+        let f = t.fault_stats();
+        let c = &mut self.inbox.counters;
+        (c.dropped, c.delayed, c.duplicated) = (f.dropped, f.delayed, f.duplicated);
         let ids = self
             .rover
             .ledger()
@@ -749,7 +754,8 @@ fn play(me: &mut Robot<'_>, t: &mut dyn Transport) -> Result<(), RuntimeError> {
             let snap = SparseVec::from_dense(me.rover.eta());
             let meta = me.meta(BlockKind::Snapshot, id as u16, msg.round);
             publish_block(t, &meta, Entries::Sparse(&snap), &mut me.inbox.counters)?;
-            send_ctl(t, me.report(ControlKind::Bye, msg.round))?;
+            let bye = me.report(t, ControlKind::Bye, msg.round);
+            send_ctl(t, bye)?;
             if msg.arg != 0 {
                 return Ok(());
             }
@@ -972,7 +978,7 @@ fn play(me: &mut Robot<'_>, t: &mut dyn Transport) -> Result<(), RuntimeError> {
             me.inbox.realized.retain(|k, _| k.0 > round);
         }
         done.fuse_ns = monotonic_ns() - fuse_start;
-        let words = me.report(ControlKind::RoundDone, round).words();
+        let words = me.report(t, ControlKind::RoundDone, round).words();
         send_ctl(t, done.with_words(&words))?;
     }
 }
