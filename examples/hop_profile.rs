@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use fedaif::family::FamilyKind;
 use fedaif::runtime::iox2::{Iox2, Role};
-use fedaif::runtime::{Addressee, Topic, Transport};
+use fedaif::runtime::{Addressee, Topic, Transport, TransportError};
 use fedaif::wire::{self, BlockKind, BlockMeta, Encoding};
 use iceoryx2::prelude::*;
 
@@ -32,15 +32,17 @@ fn meta(sender: u16, round: u32) -> BlockMeta {
 fn send(t: &mut Iox2, sender: u16, round: u32, idx: &[u16], val: &[f64]) {
     let m = meta(sender, round);
     let len = wire::block_len(idx.len(), Encoding::F64);
-    let mut r = Ok(0);
     t.publish_to(
         Topic::Blocks,
         &[Addressee::Robot(usize::from(1 - sender))],
         len,
-        &mut |buf| r = wire::encode_entries_into(buf, &m, idx, val),
+        &mut |buf| {
+            wire::encode_entries_into(buf, &m, idx, val)
+                .map(drop)
+                .map_err(|e| TransportError::Encode(e.to_string()))
+        },
     )
     .expect("publish");
-    r.expect("encode");
 }
 
 #[inline(never)]

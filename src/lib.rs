@@ -18,12 +18,13 @@
 //!   centralized joint enumeration, generic over the family.
 //! - [`rng`]: seeded portable random streams keyed by (seed, trial, robot, round, purpose).
 //! - [`testbed`]: the paper's testbeds, each split into a world and a robot model.
-//! - [`team`]: Algorithm 1 as per-robot agents (plan, act, fuse), shared by every driver.
+//! - [`round`]: Algorithm 1 once: the generic member state, the agent, the referee and the round loop.
 //! - [`runtime`]: the world and robot parties over a transport (threads, or iceoryx2
 //!   shared memory between processes).
 //! - [`experiment`]: paired experiments (arms, runner, statistics, reports).
 //! - [`demo`]: the `fedaif demo` walk-through.
 #![warn(missing_docs)]
+#![deny(unsafe_code)]
 
 #[cfg(not(target_endian = "little"))]
 compile_error!("fedaif's wire format is little-endian and is read in place; big-endian hosts are not supported");
@@ -32,9 +33,10 @@ pub mod demo;
 pub mod experiment;
 pub mod family;
 pub mod fusion;
+pub mod logging;
 pub mod plan;
 pub mod rng;
+pub mod round;
 pub mod runtime;
-pub mod team;
 pub mod testbed;
 pub mod wire;

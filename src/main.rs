@@ -8,7 +8,8 @@ use clap::{Parser, Subcommand};
 
 use fedaif::experiment::report::{comparisons, paired, summarize, table, write_outputs};
 use fedaif::experiment::{Arm, Channel, STANDARD_ARMS, run_paired};
-use fedaif::testbed::rocksample::{MAX_SIZE, RsConfig};
+use fedaif::testbed::rocksample::RockSample;
+use fedaif::testbed::{Testbed as _, TestbedArgs};
 
 /// fedaif: federated active inference with anticipated evidence.
 #[derive(Parser, Debug)]
@@ -84,36 +85,16 @@ struct RockSampleArgs {
     quiet: bool,
 }
 
-fn parse_map(map: &str) -> anyhow::Result<(i32, usize)> {
-    let (g, r) = map
-        .split_once(['x', 'X'])
-        .with_context(|| format!("--map {map:?}: expected GRIDxROCKS, e.g. 7x8"))?;
-    let g: i32 = g
-        .parse()
-        .with_context(|| format!("--map {map:?}: grid size {g:?} is not a number"))?;
-    let r: usize = r
-        .parse()
-        .with_context(|| format!("--map {map:?}: rock count {r:?} is not a number"))?;
-    if !(2..=MAX_SIZE).contains(&g) {
-        bail!("--map {map:?}: the grid size must be between 2 and {MAX_SIZE}");
-    }
-    let most = ((g as usize) * (g as usize)).min(u16::MAX as usize);
-    if r == 0 || r > most {
-        bail!("--map {map:?}: need between 1 and {most} rocks on a {g}x{g} grid");
-    }
-    Ok((g, r))
-}
-
 fn rocksample(args: RockSampleArgs) -> anyhow::Result<()> {
-    let (size, rocks) = parse_map(&args.map)?;
-    if args.robots == 0 || args.robots > u16::MAX as usize {
-        bail!("--robots {}: need between 1 and {}", args.robots, u16::MAX);
+    if args.trials == 0 {
+        bail!("--trials must be at least 1");
     }
-    if !args.prior_logodds.is_finite() {
-        bail!("--prior-logodds {}: must be finite", args.prior_logodds);
-    }
-    let mut cfg = RsConfig::new(size, rocks, args.robots);
-    cfg.prior_logodds = args.prior_logodds;
+    let cfg = RockSample::configure(&TestbedArgs {
+        map: args.map.clone(),
+        robots: args.robots,
+        prior_logodds: args.prior_logodds,
+    })?;
+    let (size, rocks) = (cfg.size, cfg.rocks);
     let names: Vec<String> = args
         .arms
         .unwrap_or_else(|| STANDARD_ARMS.iter().map(|s| s.to_string()).collect());
@@ -199,6 +180,7 @@ fn run() -> anyhow::Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
+    fedaif::logging::init();
     match run() {
         Ok(code) => code,
         Err(e) => {

@@ -147,7 +147,7 @@ impl BlockKind {
 }
 
 /// How values are stored; the value is the wire code.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Default, serde::Serialize, serde::Deserialize)]
 #[repr(u8)]
 pub enum Encoding {
     /// 8-byte IEEE 754 `f64`: exact, the default.
@@ -489,6 +489,41 @@ pub enum WireError {
         /// The block's dimension.
         got: u32,
     },
+}
+
+impl WireError {
+    /// The variant's name, for counting refusals by cause.
+    pub fn cause(&self) -> &'static str {
+        match self {
+            Self::Truncated { .. } => "Truncated",
+            Self::TrailingBytes { .. } => "TrailingBytes",
+            Self::BufferSize { .. } => "BufferSize",
+            Self::BadMagic { .. } => "BadMagic",
+            Self::UnsupportedVersion { .. } => "UnsupportedVersion",
+            Self::UnknownFamily { .. } => "UnknownFamily",
+            Self::UnknownKind { .. } => "UnknownKind",
+            Self::UnknownEncoding { .. } => "UnknownEncoding",
+            Self::NonzeroFlags { .. } => "NonzeroFlags",
+            Self::NonzeroReserved { .. } => "NonzeroReserved",
+            Self::NonzeroPadding { .. } => "NonzeroPadding",
+            Self::KindNotForFamily { .. } => "KindNotForFamily",
+            Self::DimTooLarge { .. } => "DimTooLarge",
+            Self::CountExceedsDim { .. } => "CountExceedsDim",
+            Self::CountTooLarge { .. } => "CountTooLarge",
+            Self::LengthMismatch { .. } => "LengthMismatch",
+            Self::IndexTooLarge { .. } => "IndexTooLarge",
+            Self::IndexOutOfRange { .. } => "IndexOutOfRange",
+            Self::Unsorted { .. } => "Unsorted",
+            Self::RepeatedIndex { .. } => "RepeatedIndex",
+            Self::NonFinite { .. } => "NonFinite",
+            Self::F32Overflow { .. } => "F32Overflow",
+            Self::NegativeCount { .. } => "NegativeCount",
+            Self::BadAccuracy { .. } => "BadAccuracy",
+            Self::BadRound { .. } => "BadRound",
+            Self::FamilyMismatch { .. } => "FamilyMismatch",
+            Self::DimensionMismatch { .. } => "DimensionMismatch",
+        }
+    }
 }
 
 /// Round `n` up to the next multiple of 8.

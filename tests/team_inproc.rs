@@ -7,27 +7,18 @@ use fedaif::experiment::Arm;
 use fedaif::experiment::rocksample::run_trial_traced;
 use fedaif::runtime::faults::{FaultConfig, Faulty};
 use fedaif::runtime::{InProc, TeamSpec, Topic, run_robot, run_world};
+use fedaif::testbed::rocksample::RockSample;
+
+mod common;
 use fedaif::wire::Encoding;
 
-fn spec(arm: &str, robots: usize, episodes: u64) -> TeamSpec {
-    TeamSpec {
-        size: 7,
-        rocks: 8,
-        robots,
-        seed: 3,
-        trial: 5,
-        episodes,
-        arm: Arm::parse(arm, None).unwrap(),
-        encoding: Encoding::F64,
-        prior_logodds: 0.0,
-        startup_timeout: Duration::from_secs(10),
-        phase_timeout: Duration::from_secs(10),
-        tolerant: false,
-        wait: Duration::from_millis(100),
-    }
+fn spec(arm: &str, robots: usize, episodes: u64) -> Spec {
+    common::rs_spec(arm, robots, episodes)
 }
 
-fn run_team(spec: &TeamSpec) -> fedaif::runtime::WorldReport {
+type Spec = TeamSpec<RockSample>;
+
+fn run_team(spec: &Spec) -> fedaif::runtime::WorldReport {
     run_team_with_faults(spec, None)
 }
 
@@ -40,7 +31,7 @@ fn team_equals_in_process_experiment() {
         assert_eq!(report.rejected_blocks, 0);
         for ep in &report.episodes {
             let mut last = None;
-            let m = run_trial_traced(&spec.config(), spec.seed, ep.trial, &spec.arm, &mut |r| {
+            let m = run_trial_traced(spec.config(), spec.seed(), ep.trial, spec.arm(), &mut |r| {
                 last = Some(r.clone())
             });
             let last = last.unwrap();
@@ -55,9 +46,9 @@ fn team_equals_in_process_experiment() {
     }
 }
 
-fn run_team_with_faults(spec: &TeamSpec, faults: Option<FaultConfig>) -> fedaif::runtime::WorldReport {
+fn run_team_with_faults(spec: &Spec, faults: Option<FaultConfig>) -> fedaif::runtime::WorldReport {
     let mut subs = vec![vec![Topic::Actions, Topic::Blocks]];
-    subs.extend((0..spec.robots).map(|_| vec![Topic::Control, Topic::Blocks]));
+    subs.extend((0..spec.robots()).map(|_| vec![Topic::Control, Topic::Blocks]));
     let mut ends = InProc::team(&subs);
     let robots: Vec<InProc> = ends.drain(1..).collect();
     let mut world_end = ends.pop().unwrap();
@@ -86,11 +77,13 @@ fn run_team_with_faults(spec: &TeamSpec, faults: Option<FaultConfig>) -> fedaif:
 #[test]
 fn tolerant_team_without_faults_equals_the_strict_team() {
     let strict = spec("CF-CP-exact", 3, 3);
-    let tolerant = TeamSpec {
-        tolerant: true,
-        wait: Duration::from_secs(10),
-        ..strict.clone()
-    };
+    let tolerant = strict
+        .clone()
+        .with(|s| {
+            s.tolerant = true;
+            s.wait = Duration::from_secs(10);
+        })
+        .unwrap();
     let a = run_team(&strict);
     let b = run_team_with_faults(&tolerant, None);
     for (x, y) in a.episodes.iter().zip(&b.episodes) {
@@ -110,11 +103,12 @@ fn tolerant_team_without_faults_equals_the_strict_team() {
 #[test]
 fn lost_late_duplicated_blocks_are_repaired() {
     for (seed, arm) in [(11, "CF-CP-exact"), (12, "CF-CP-mean"), (13, "CF-NP")] {
-        let spec = TeamSpec {
-            tolerant: true,
-            wait: Duration::from_millis(30),
-            ..spec(arm, 4, 3)
-        };
+        let spec = spec(arm, 4, 3)
+            .with(|s| {
+                s.tolerant = true;
+                s.wait = Duration::from_millis(30);
+            })
+            .unwrap();
         let faults = FaultConfig {
             drop: 0.2,
             link_drop: Default::default(),
@@ -168,7 +162,7 @@ fn replayed_and_far_future_blocks_change_no_belief() {
 
     let spec = &spec("CF-CP-exact", 3, 1);
     let mut subs = vec![vec![Topic::Actions, Topic::Blocks]];
-    subs.extend((0..spec.robots).map(|_| vec![Topic::Control, Topic::Blocks]));
+    subs.extend((0..spec.robots()).map(|_| vec![Topic::Control, Topic::Blocks]));
     subs.push(vec![Topic::Blocks]); // the intruder
     let mut ends = InProc::team(&subs);
     let mut intruder = ends.pop().unwrap();
@@ -205,7 +199,10 @@ fn replayed_and_far_future_blocks_change_no_belief() {
                         .unwrap();
                         for msg in [replay, future] {
                             intruder
-                                .publish(Topic::Blocks, msg.len(), &mut |buf| buf.copy_from_slice(&msg))
+                                .publish(Topic::Blocks, msg.len(), &mut |buf| {
+                                    buf.copy_from_slice(&msg);
+                                    Ok(())
+                                })
                                 .unwrap();
                         }
                         injected.push(m.sender);
@@ -235,7 +232,7 @@ fn replayed_and_far_future_blocks_change_no_belief() {
     assert_eq!(report.resilience.robots.future, 3);
     let ep = &report.episodes[0];
     let mut last = None;
-    let m = run_trial_traced(&spec.config(), spec.seed, ep.trial, &spec.arm, &mut |r| {
+    let m = run_trial_traced(spec.config(), spec.seed(), ep.trial, spec.arm(), &mut |r| {
         last = Some(r.clone())
     });
     assert_eq!(ep.reward, m.reward);
@@ -251,12 +248,13 @@ fn replayed_and_far_future_blocks_change_no_belief() {
 /// posterior up to f32 rounding.
 #[test]
 fn f32_teams_hold_the_same_bits_after_repair() {
-    let spec = TeamSpec {
-        tolerant: true,
-        wait: Duration::from_millis(30),
-        encoding: Encoding::F32,
-        ..spec("CF-CP-exact", 3, 3)
-    };
+    let spec = spec("CF-CP-exact", 3, 3)
+        .with(|s| {
+            s.tolerant = true;
+            s.wait = Duration::from_millis(30);
+            s.encoding = Encoding::F32;
+        })
+        .unwrap();
     let faults = FaultConfig {
         drop: 0.3,
         dup: 0.2,

@@ -324,8 +324,11 @@ fn hostile_blocks_are_dropped_counted_and_change_no_belief() {
             std::thread::sleep(Duration::from_millis(2));
         }
         for msg in &hostile {
-            tap.publish(Topic::Blocks, msg.len(), &mut |buf| buf.copy_from_slice(msg))
-                .unwrap();
+            tap.publish(Topic::Blocks, msg.len(), &mut |buf| {
+                buf.copy_from_slice(msg);
+                Ok(())
+            })
+            .unwrap();
         }
         // A subscriber must keep reading (nothing is dropped silently, so a full buffer
         // would hold the team up): drain while the team runs.

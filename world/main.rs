@@ -12,6 +12,7 @@ struct Cli {
 }
 
 fn main() -> std::process::ExitCode {
+    fedaif::logging::init();
     match fedaif::runtime::launcher::world_main(&Cli::parse().args) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
-use fedaif::runtime::{Topic, Transport};
+use fedaif::runtime::{Topic, Transport, TransportError};
 use fedaif::wire;
 use iceoryx2::port::backpressure_strategy::BackpressureStrategy;
 use iceoryx2::prelude::*;
@@ -86,11 +86,11 @@ fn fedaif(p: BwParams) -> Result<()> {
             let end = Instant::now() + Duration::from_secs_f64(p.secs);
             let mut sent = 0u64;
             while Instant::now() < end {
-                let mut r = Ok(0);
                 t.publish(Topic::Blocks, len, &mut |buf| {
-                    r = wire::encode_entries_into(buf, &m, &idx, &val)
+                    wire::encode_entries_into(buf, &m, &idx, &val)
+                        .map(drop)
+                        .map_err(|e| TransportError::Encode(e.to_string()))
                 })?;
-                r?;
                 sent += 1;
                 if sent % 32 == 0 {
                     t.poll(Duration::ZERO, &mut |_, _| {})?;
@@ -100,7 +100,9 @@ fn fedaif(p: BwParams) -> Result<()> {
         let (idx, val) = entries(1);
         let m = meta(0, STOP);
         t.publish(Topic::Blocks, wire::block_len(1, common::ENCODING), &mut |buf| {
-            let _ = wire::encode_entries_into(buf, &m, &idx, &val);
+            wire::encode_entries_into(buf, &m, &idx, &val)
+                .map(drop)
+                .map_err(|e| TransportError::Encode(e.to_string()))
         })?;
         fedaif_linger(&mut t, 1);
         common::write_result(&p.out, &BwResult::default())

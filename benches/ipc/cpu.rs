@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
-use fedaif::runtime::{Topic, Transport};
+use fedaif::runtime::{Topic, Transport, TransportError};
 use fedaif::wire;
 use serde::{Deserialize, Serialize};
 
@@ -61,7 +61,9 @@ pub fn run(p: CpuParams) -> Result<()> {
             round += 1;
             let m = meta(0, round);
             t.publish(Topic::Blocks, len, &mut |buf| {
-                let _ = wire::encode_entries_into(buf, &m, &idx, &val);
+                wire::encode_entries_into(buf, &m, &idx, &val)
+                    .map(drop)
+                    .map_err(|e| TransportError::Encode(e.to_string()))
             })?;
             std::thread::sleep(period);
             t.poll(Duration::ZERO, &mut |_, _| {})?;

@@ -27,7 +27,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, bail};
 use crossbeam_channel::{Receiver, Sender, TryRecvError, bounded};
 use fedaif::runtime::iox2::{Iox2, Role};
-use fedaif::runtime::{Addressee, Topic, Transport};
+use fedaif::runtime::{Addressee, Topic, Transport, TransportError};
 use fedaif::wire;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -144,14 +144,16 @@ pub fn fedaif_send_to(
 ) -> Result<()> {
     let m = meta(sender, round);
     let len = wire::block_len(idx.len(), common::ENCODING);
-    let mut r = Ok(0);
-    let mut fill = |buf: &mut [u8]| r = wire::encode_entries_into(buf, &m, idx, val);
+    let mut fill = |buf: &mut [u8]| {
+        wire::encode_entries_into(buf, &m, idx, val)
+            .map(drop)
+            .map_err(|e| TransportError::Encode(e.to_string()))
+    };
     if to.is_empty() {
         t.publish(Topic::Blocks, len, &mut fill)?;
     } else {
         t.publish_to(Topic::Blocks, to, len, &mut fill)?;
     }
-    r?;
     Ok(())
 }
 

@@ -18,9 +18,11 @@
 //! The epistemic channel ([`EpistemicMode`]) and the pragmatic channel (consumable
 //! resources, Remark 2) can each be switched off, as the paper's ablations do.
 
+mod codec;
 mod coordinated;
 mod planners;
 
+pub use codec::{PlanCodec, PlanError, PlanLimits};
 pub use coordinated::{Coordinated, Epistemic};
 pub use planners::{
     Commitment, JointOptimum, RoundPlan, TeamValue, commit, exactness_errors, joint_enumeration, naive_plan,

@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use rand::Rng;
 
-use super::transport::{Addressee, Topic, Transport, TransportError};
+use super::transport::{Addressee, Fill, Topic, Transport, TransportError};
 use crate::rng::{Purpose, stream};
 use crate::wire;
 
@@ -137,7 +137,7 @@ impl<T: Transport> Faulty<T> {
 }
 
 impl<T: Transport> Transport for Faulty<T> {
-    fn publish(&mut self, topic: Topic, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<(), TransportError> {
+    fn publish(&mut self, topic: Topic, len: usize, fill: &mut Fill<'_>) -> Result<(), TransportError> {
         self.inner.publish(topic, len, fill)
     }
 
@@ -146,7 +146,7 @@ impl<T: Transport> Transport for Faulty<T> {
         topic: Topic,
         to: &[Addressee],
         len: usize,
-        fill: &mut dyn FnMut(&mut [u8]),
+        fill: &mut Fill<'_>,
     ) -> Result<(), TransportError> {
         self.inner.publish_to(topic, to, len, fill)
     }
@@ -242,8 +242,11 @@ mod tests {
         for round in 0..100u32 {
             for sender in 0..4u16 {
                 let b = block(sender, round);
-                tx.publish(Topic::Blocks, b.len(), &mut |buf| buf.copy_from_slice(&b))
-                    .unwrap();
+                tx.publish(Topic::Blocks, b.len(), &mut |buf| {
+                    buf.copy_from_slice(&b);
+                    Ok(())
+                })
+                .unwrap();
             }
             rx.poll(Duration::from_millis(50), &mut |_, bytes| {
                 let m = wire::decode(bytes).unwrap().meta();

@@ -34,7 +34,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 
-use super::transport::{Addressee, Topic, Transport, TransportError};
+use super::transport::{Addressee, Fill, Topic, Transport, TransportError};
 
 /// The file prefix of every fedaif node and service.
 pub const PREFIX: &[u8] = b"fedaif_";
@@ -129,6 +129,8 @@ pub struct Iox2 {
     node: Node<ipc::Service>,
     services: Vec<(Topic, Factory)>,
     publishers: Vec<(Topic, Pub)>,
+    /// The world's: one control publisher per robot, index i for robot i.
+    control_publishers: Vec<Pub>,
     subscribers: Vec<(Topic, Sub)>,
     listener: Listener<ipc::Service>,
     /// Doorbells: index 0 the world's, index 1 + i robot i's.
@@ -185,7 +187,14 @@ impl Iox2 {
                 .open_or_create()
                 .map_err(io("opening a publish-subscribe service"))
         };
-        let control = service("control", 1, team + EXTRA_TAPS)?;
+        // One control stream per robot: the world's messages to a robot reach it alone.
+        let control: Vec<Factory> = match role {
+            Role::World => (0..team)
+                .map(|i| service(&format!("control/{i}"), 1, 1 + EXTRA_TAPS))
+                .collect::<Result<_, _>>()?,
+            Role::Robot(i) => vec![service(&format!("control/{i}"), 1, 1 + EXTRA_TAPS)?],
+            Role::Tap(_) => Vec::new(),
+        };
         let actions = service("actions", team, 1 + EXTRA_TAPS)?;
         let blocks = service("blocks", team + 1 + EXTRA_TAPS, team + 1 + EXTRA_TAPS)?;
         let publisher = |svc: &Factory| {
@@ -204,10 +213,7 @@ impl Iox2 {
         let (publishers, subscribers) = match role {
             // The world publishes blocks too: answers to repair requests from its archive.
             Role::World => (
-                vec![
-                    (Topic::Control, publisher(&control)?),
-                    (Topic::Blocks, publisher(&blocks)?),
-                ],
+                vec![(Topic::Blocks, publisher(&blocks)?)],
                 vec![
                     (Topic::Actions, subscriber(&actions)?),
                     (Topic::Blocks, subscriber(&blocks)?),
@@ -219,7 +225,7 @@ impl Iox2 {
                     (Topic::Blocks, publisher(&blocks)?),
                 ],
                 vec![
-                    (Topic::Control, subscriber(&control)?),
+                    (Topic::Control, subscriber(&control[0])?),
                     (Topic::Blocks, subscriber(&blocks)?),
                 ],
             ),
@@ -238,7 +244,15 @@ impl Iox2 {
                 .open_or_create()
                 .map_err(io("opening a doorbell service"))
         };
-        let own_publishers = publishers.iter().map(|(_, p)| p.id()).collect();
+        let control_publishers = match role {
+            Role::World => control.iter().map(publisher).collect::<Result<Vec<_>, _>>()?,
+            _ => Vec::new(),
+        };
+        let own_publishers = publishers
+            .iter()
+            .map(|(_, p)| p.id())
+            .chain(control_publishers.iter().map(|p| p.id()))
+            .collect();
         let listener = bell_service(&role.bell())?
             .listener_builder()
             .create()
@@ -254,12 +268,13 @@ impl Iox2 {
         }
         Ok(Self {
             node,
-            services: vec![
-                (Topic::Control, control),
-                (Topic::Actions, actions),
-                (Topic::Blocks, blocks),
-            ],
+            services: control
+                .into_iter()
+                .map(|c| (Topic::Control, c))
+                .chain([(Topic::Actions, actions), (Topic::Blocks, blocks)])
+                .collect(),
             publishers,
+            control_publishers,
             subscribers,
             listener,
             bells,
@@ -289,12 +304,13 @@ impl Iox2 {
     }
 
     /// Number of subscribers currently connected to `topic`'s service (dead nodes count
-    /// until they are cleaned up).
+    /// until they are cleaned up); for the world's per-robot control streams, the sum.
     pub fn subscriber_count(&self, topic: Topic) -> usize {
         self.services
             .iter()
-            .find(|(t, _)| *t == topic)
-            .map_or(0, |(_, f)| f.dynamic_config().number_of_subscribers())
+            .filter(|(t, _)| *t == topic)
+            .map(|(_, f)| f.dynamic_config().number_of_subscribers())
+            .sum()
     }
 
     fn drain(&mut self, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
@@ -320,39 +336,62 @@ impl Iox2 {
     }
 }
 
+/// Loan `len` bytes from `publisher`, let `fill` write the message, and send it. A fill
+/// that fails drops the loan unsent.
+fn send_on(publisher: &Pub, len: usize, fill: &mut Fill<'_>) -> Result<(), TransportError> {
+    let mut sample = publisher.loan_slice_uninit(len).map_err(io("loaning a sample"))?;
+    let payload = sample.payload_mut();
+    let (ptr, n) = (payload.as_mut_ptr().cast::<u8>(), payload.len());
+    // SAFETY: the loan is `n` bytes of a POSIX shared-memory segment mapped into this
+    // process, aligned for `u8` and exclusively ours until sent. Mapped memory always
+    // holds defined bytes (zero when the segment was created, an earlier sample's bytes
+    // afterwards), so viewing it as `[u8]` reads nothing undefined, and the view ends
+    // before the sample is used again. After `fill` has written the message (the
+    // `Transport::publish` contract: every byte) the payload is initialized, which is
+    // what `assume_init` requires; if `fill` fails, the uninitialized sample is dropped
+    // and returns to the pool unsent.
+    let sample = unsafe {
+        fill(std::slice::from_raw_parts_mut(ptr, n))?;
+        sample.assume_init()
+    };
+    sample.send().map_err(io("sending a sample"))?;
+    Ok(())
+}
+
 impl Iox2 {
-    /// Loan `len` bytes on `topic`, let `fill` write them, send, then ring the doorbell of
-    /// every endpoint `k` (index into `bells`) subscribed to `topic` for which `ring(k)`.
+    /// Send on `topic`, then ring the doorbell of every endpoint `k` (index into
+    /// `bells`) subscribed to `topic` for which `ring(k)`. On [`Topic::Control`] the
+    /// message goes to the robots `k − 1` for which `ring(k)`, each on its own stream.
     fn send(
         &mut self,
         topic: Topic,
         len: usize,
-        fill: &mut dyn FnMut(&mut [u8]),
+        fill: &mut Fill<'_>,
         ring: impl Fn(usize) -> bool,
     ) -> Result<(), TransportError> {
+        if topic == Topic::Control {
+            if self.control_publishers.is_empty() {
+                return Err(TransportError::Io("only the world publishes control messages".into()));
+            }
+            for i in 0..self.team {
+                if ring(1 + i) {
+                    send_on(&self.control_publishers[i], len, fill)?;
+                    self.bells[1 + i].notify().map_err(io("ringing a doorbell"))?;
+                }
+            }
+            return Ok(());
+        }
         let publisher = self
             .publishers
             .iter()
             .find(|(t, _)| *t == topic)
             .map(|(_, p)| p)
             .ok_or_else(|| TransportError::Io(format!("this endpoint does not publish on {topic:?}")))?;
-        let mut sample = publisher.loan_slice_uninit(len).map_err(io("loaning a sample"))?;
-        let payload = sample.payload_mut();
-        // SAFETY: the loan is `len` bytes of a POSIX shared-memory segment mapped into this
-        // process; mapped memory always holds defined bytes (zero when the segment was
-        // created, an earlier sample's bytes afterwards), so viewing it as `[u8]` reads
-        // nothing undefined. `fill` writes every byte of the message before it is sent.
-        let bytes = unsafe { std::slice::from_raw_parts_mut(payload.as_mut_ptr().cast::<u8>(), payload.len()) };
-        fill(bytes);
-        // SAFETY: the bytes were defined before `fill` (see above) and `fill` wrote the
-        // message over them; the `Transport::publish` contract is that it writes every byte.
-        let sample = unsafe { sample.assume_init() };
-        sample.send().map_err(io("sending a sample"))?;
+        send_on(publisher, len, fill)?;
         // The endpoints subscribed to the topic: the world (0) and the robots (1..=team).
         let subscribed = match topic {
             Topic::Actions => 0..=0,
-            Topic::Control => 1..=self.team,
-            Topic::Blocks => 0..=self.team,
+            Topic::Control | Topic::Blocks => 0..=self.team,
         };
         for k in subscribed {
             if Some(k) != self.own_bell && ring(k) {
@@ -364,18 +403,19 @@ impl Iox2 {
 }
 
 impl Transport for Iox2 {
-    fn publish(&mut self, topic: Topic, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<(), TransportError> {
+    fn publish(&mut self, topic: Topic, len: usize, fill: &mut Fill<'_>) -> Result<(), TransportError> {
         self.send(topic, len, fill, |_| true)
     }
 
-    /// Rings only the doorbells of the addressees (that subscribe to `topic`); robots
-    /// outside the team are an error, before anything is sent.
+    /// Rings only the doorbells of the addressees (that subscribe to `topic`), and on
+    /// [`Topic::Control`] delivers to them alone; robots outside the team are an error,
+    /// before anything is sent.
     fn publish_to(
         &mut self,
         topic: Topic,
         to: &[Addressee],
         len: usize,
-        fill: &mut dyn FnMut(&mut [u8]),
+        fill: &mut Fill<'_>,
     ) -> Result<(), TransportError> {
         let team = self.team;
         if let Some(Addressee::Robot(i)) = to.iter().find(|a| matches!(a, Addressee::Robot(i) if *i >= team)) {

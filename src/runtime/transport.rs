@@ -32,7 +32,13 @@ pub enum TransportError {
     /// The process was asked to stop (SIGINT or SIGTERM).
     #[error("interrupted by a signal")]
     Interrupted,
+    /// The message could not be written (its encoder refused it); nothing was sent.
+    #[error("encoding {0}; nothing was sent")]
+    Encode(String),
 }
+
+/// Writes a message in place (every byte); an error drops the message unsent.
+pub type Fill<'a> = dyn FnMut(&mut [u8]) -> Result<(), TransportError> + 'a;
 
 /// An endpoint a message is meant for, in a wake-up hint ([`Transport::publish_to`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -46,20 +52,23 @@ pub enum Addressee {
 /// One endpoint of a team's transport.
 pub trait Transport {
     /// Publish a message of `len` bytes on `topic`; `fill` writes it in place (every
-    /// byte). The publishing endpoint does not receive its own message.
-    fn publish(&mut self, topic: Topic, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<(), TransportError>;
+    /// byte), or fails, and then nothing is sent. The publishing endpoint does not
+    /// receive its own message.
+    fn publish(&mut self, topic: Topic, len: usize, fill: &mut Fill<'_>) -> Result<(), TransportError>;
 
-    /// [`Transport::publish`], with a hint of whom the message is for: it is delivered
-    /// exactly as by `publish` (every endpoint subscribed to `topic` receives it), but a
-    /// transport may wake only the endpoints in `to` that subscribe to `topic`; the others
-    /// find it at their next wake-up or poll. Use it when no one outside `to` needs to
-    /// react to the message promptly. The default ignores the hint and calls `publish`.
+    /// [`Transport::publish`], with the endpoints the message is for. On
+    /// [`Topic::Control`] (the world's messages to robots) `to` is the delivery list: only
+    /// those robots receive it. On the other topics it is a hint: the message is
+    /// delivered exactly as by `publish` (every endpoint subscribed to `topic` receives
+    /// it), but a transport may wake only the endpoints in `to`; the others find it at
+    /// their next wake-up or poll. Use it when no one outside `to` needs to react to the
+    /// message promptly.
     fn publish_to(
         &mut self,
         topic: Topic,
         to: &[Addressee],
         len: usize,
-        fill: &mut dyn FnMut(&mut [u8]),
+        fill: &mut Fill<'_>,
     ) -> Result<(), TransportError> {
         let _ = to;
         self.publish(topic, len, fill)
@@ -76,7 +85,8 @@ pub trait Transport {
 }
 
 /// The in-process transport: every endpoint gets its own queue; a publish copies the
-/// message to each other endpoint subscribed to its topic.
+/// message to each other endpoint subscribed to its topic. Endpoint 0 is the world and
+/// endpoint `i + 1` robot `i` (the addressees of [`Transport::publish_to`]).
 #[derive(Debug)]
 pub struct InProc {
     me: usize,
@@ -108,17 +118,48 @@ impl InProc {
     }
 }
 
-impl Transport for InProc {
-    fn publish(&mut self, topic: Topic, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<(), TransportError> {
+impl InProc {
+    /// Copy the message to every other endpoint subscribed to `topic` (to those in
+    /// `only` alone, when given: endpoint 0 is the world, endpoint `i + 1` robot `i`).
+    fn deliver(
+        &mut self,
+        topic: Topic,
+        only: Option<&[Addressee]>,
+        len: usize,
+        fill: &mut Fill<'_>,
+    ) -> Result<(), TransportError> {
         let mut buf = vec![0u8; len];
-        fill(&mut buf);
+        fill(&mut buf)?;
         for (k, (topics, tx)) in self.peers.iter().enumerate() {
-            if k != self.me && topics.contains(&topic) {
+            let addressed = only.is_none_or(|to| {
+                to.iter().any(|a| match a {
+                    Addressee::World => k == 0,
+                    Addressee::Robot(i) => k == i + 1,
+                })
+            });
+            if k != self.me && topics.contains(&topic) && addressed {
                 // A peer that has finished is not an error for the others.
                 let _ = tx.send((topic, buf.clone()));
             }
         }
         Ok(())
+    }
+}
+
+impl Transport for InProc {
+    fn publish(&mut self, topic: Topic, len: usize, fill: &mut Fill<'_>) -> Result<(), TransportError> {
+        self.deliver(topic, None, len, fill)
+    }
+
+    fn publish_to(
+        &mut self,
+        topic: Topic,
+        to: &[Addressee],
+        len: usize,
+        fill: &mut Fill<'_>,
+    ) -> Result<(), TransportError> {
+        let only = (topic == Topic::Control).then_some(to);
+        self.deliver(topic, only, len, fill)
     }
 
     fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {

@@ -18,3 +18,25 @@ pub fn wait_with_deadline(child: &mut Child, limit: Duration, what: &str) -> Exi
         std::thread::sleep(Duration::from_millis(10));
     }
 }
+
+/// A RockSample team specification: RS(7,8), `robots` robots, seed 3, first trial 5.
+#[allow(dead_code)]
+pub fn rs_spec(
+    arm: &str,
+    robots: usize,
+    episodes: u64,
+) -> fedaif::runtime::TeamSpec<fedaif::testbed::rocksample::RockSample> {
+    fedaif::runtime::TeamSpec::new(fedaif::runtime::TeamSettings {
+        config: fedaif::testbed::rocksample::RsConfig::new(7, 8, robots),
+        seed: 3,
+        trial: 5,
+        episodes,
+        arm: arm.into(),
+        encoding: fedaif::wire::Encoding::F64,
+        startup_timeout: Duration::from_secs(10),
+        phase_timeout: Duration::from_secs(10),
+        tolerant: false,
+        wait: Duration::from_millis(100),
+    })
+    .expect("a valid specification")
+}

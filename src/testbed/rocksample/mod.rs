@@ -41,12 +41,21 @@
 //! - **Co-sense**: the (round, rock) pairs in which two or more rovers took at least one
 //!   reading of the same rock during the act phase.
 
+mod codec;
+mod model;
+mod rollouts;
+
+pub use codec::Obs;
+pub use model::Rover;
+pub use rollouts::{RoverModel, Script};
+
 use rand::Rng;
 use rand::seq::SliceRandom;
 
-use crate::family::{FinitePlan, Reading, SparseVec};
-use crate::plan::{Candidate, Rollouts};
+use crate::family::{FamilyKind, Finite, SparseVec};
 use crate::rng::{ANY_ROBOT, Purpose, stream};
+use crate::testbed::{ConfigError, Outcome, Testbed, TestbedArgs, TestbedWorld, Timing};
+use crate::wire::Schema;
 
 /// Largest accuracy the model uses (keeps log-likelihood ratios finite at d = 0).
 pub const ACCURACY_CAP: f64 = 1.0 - 1.0 / 1_048_576.0;
@@ -55,7 +64,7 @@ pub const ACCURACY_CAP: f64 = 1.0 - 1.0 / 1_048_576.0;
 pub const MAX_SIZE: i32 = 1024;
 
 /// Parameters of a RockSample instance.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RsConfig {
     /// Grid side k.
     pub size: i32,
@@ -298,169 +307,234 @@ impl World {
     }
 }
 
-/// The rover's model: known layout, own observed cell, and the candidate policies.
-#[derive(Debug, Clone)]
-pub struct RoverModel<'a> {
-    /// Instance parameters.
-    pub cfg: &'a RsConfig,
-    /// Rock cells (known layout).
-    pub rocks: &'a [Cell],
-    /// The rover's cell.
-    pub pos: Cell,
-    /// Step at which the round starts (for discounting).
-    pub t0: u32,
-    /// Known qualities instead of the belief (the Oracle arm, the named exception).
-    pub known: Option<&'a [bool]>,
+/// The centralized posterior log-odds over the readings of `log` that `keep` accepts,
+/// given the rover and the round (within the episode) each was taken in: the prior plus
+/// each reading's log-likelihood ratio, summed directly (not through the fusion code).
+pub fn central_logodds_where<K: Fn(usize, u32) -> bool + ?Sized>(
+    cfg: &RsConfig,
+    log: &[LoggedReading],
+    keep: &K,
+) -> Vec<f64> {
+    let mut eta = vec![cfg.prior_logodds; cfg.rocks];
+    for r in log.iter().filter(|r| keep(r.robot, r.t / cfg.period)) {
+        let z = model_accuracy(r.distance);
+        let llr = (z / (1.0 - z)).ln();
+        eta[r.rock] += if r.good { llr } else { -llr };
+    }
+    eta
 }
 
-/// A candidate's executable script and its planned readings.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Script {
-    /// The actions, in order; `Sample` stands for "sample if favorable".
-    pub actions: Vec<Action>,
-}
-
-impl RoverModel<'_> {
-    /// Policy id of the exit policy (rock policies are the rock indices).
-    pub fn exit_policy(&self) -> usize {
-        self.rocks.len()
-    }
-
-    /// The path (x first, then y) from the rover's cell to `target`.
-    fn path(&self, target: Cell) -> Vec<(i32, i32)> {
-        let (mut x, mut y) = self.pos;
-        let mut moves = Vec::new();
-        while x != target.0 {
-            let dx = (target.0 - x).signum();
-            moves.push((dx, 0));
-            x += dx;
-        }
-        while y != target.1 {
-            let dy = (target.1 - y).signum();
-            moves.push((0, dy));
-            y += dy;
-        }
-        moves
-    }
-
-    /// The script of policy `policy` from the rover's cell.
-    pub fn script(&self, policy: usize) -> Script {
-        if policy >= self.rocks.len() {
-            let n = (self.cfg.size - self.pos.0).max(1) as usize;
-            return Script {
-                actions: vec![Action::Move(1, 0); n],
-            };
-        }
-        let moves = self.path(self.rocks[policy]);
-        let d = moves.len();
-        let (r1, r2) = (d / 3, 2 * d / 3);
-        let mut actions = Vec::with_capacity(d + 3);
-        for (k, &(dx, dy)) in moves.iter().enumerate() {
-            if k == r1 {
-                actions.push(Action::Sense(policy));
-            }
-            if k == r2 {
-                actions.push(Action::Sense(policy));
-            }
-            actions.push(Action::Move(dx, dy));
-        }
-        // Readings not yet placed (D < 3 puts them at the end of the path).
-        while actions.iter().filter(|a| matches!(a, Action::Sense(_))).count() < 2 {
-            actions.push(Action::Sense(policy));
-        }
-        actions.push(Action::Sample);
-        Script { actions }
-    }
-
-    /// The planned readings of a rock policy, at the distances the script takes them.
-    fn planned_readings(&self, rock: usize, script: &Script) -> Vec<Reading> {
-        let mut cell = self.pos;
-        let mut out = Vec::with_capacity(2);
-        for a in &script.actions {
-            match *a {
-                Action::Move(dx, dy) => cell = (cell.0 + dx, cell.1 + dy),
-                Action::Sense(r) => out.push(Reading {
-                    unknown: r as u32,
-                    accuracy: model_accuracy(distance(cell, self.rocks[rock])),
-                }),
-                _ => {}
-            }
-        }
-        out
-    }
-
-    /// Probability the model assigns to rock `r` being good.
-    fn p_good(&self, eta: &[f64], r: usize) -> f64 {
-        match self.known {
-            Some(k) => f64::from(u8::from(k[r])),
-            None => 1.0 / (1.0 + (-eta[r]).exp()),
-        }
+/// `ln σ(x) = −ln(1 + e^{−x})`, stable for large |x|.
+fn ln_sigmoid(x: f64) -> f64 {
+    if x >= 0.0 {
+        -(-x).exp().ln_1p()
+    } else {
+        x - x.exp().ln_1p()
     }
 }
 
-impl Rollouts<FinitePlan> for RoverModel<'_> {
-    fn candidates(&self, eta: &[f64], resources: &[f64]) -> Vec<Candidate<FinitePlan>> {
-        let g = self.cfg.discount;
-        // Rewards at or past the horizon are never collected.
-        let disc = |t: usize| {
-            let at = self.t0 as usize + t;
-            if at >= self.cfg.horizon as usize {
-                0.0
-            } else {
-                g.powi(at as i32)
+/// `KL(Bern(σ(x)) ‖ Bern(σ(y)))` from log-odds, stable when the probabilities saturate.
+fn bernoulli_kl(x: f64, y: f64) -> f64 {
+    let (p, q) = (sigmoid(x), sigmoid(-x));
+    (p * (ln_sigmoid(x) - ln_sigmoid(y)) + q * (ln_sigmoid(-x) - ln_sigmoid(-y))).max(0.0)
+}
+
+fn sigmoid(x: f64) -> f64 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// `KL(q_a ‖ q_b)` for two vectors of independent log-odds.
+pub fn logodds_kl(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(&x, &y)| bernoulli_kl(x, y)).sum()
+}
+
+/// The wire schema of a RockSample team: log-odds per rock, readings per rock, one
+/// resource (availability) per rock.
+pub fn schema(cfg: &RsConfig) -> Schema {
+    let r = cfg.rocks as u32;
+    Schema {
+        family: FamilyKind::Finite,
+        param_dim: r,
+        contexts: 0,
+        unknowns: r,
+        resources: r,
+        team: cfg.robots as u32,
+    }
+}
+
+/// Parse a map given as GRIDxROCKS (e.g. `7x8`): the grid side and the rock count.
+pub fn parse_map(map: &str) -> Result<(i32, usize), ConfigError> {
+    let bad = || ConfigError(format!("--map {map:?}: expected GRIDxROCKS, e.g. 7x8"));
+    let (g, r) = map.split_once(['x', 'X']).ok_or_else(bad)?;
+    let size: i32 = g.trim().parse().map_err(|_| bad())?;
+    let rocks: usize = r.trim().parse().map_err(|_| bad())?;
+    Ok((size, rocks))
+}
+
+/// Largest number of rocks (block indices are `u16`).
+pub const MAX_ROCKS: usize = 4096;
+
+/// Cooperative RockSample as a [`Testbed`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RockSample;
+
+impl Testbed for RockSample {
+    const NAME: &'static str = "rocksample";
+    type Family = Finite;
+    type Config = RsConfig;
+    type World = World;
+    type Model = Rover;
+    type Action = Action;
+    type Obs = Obs;
+    type State = Cell;
+
+    fn validate(cfg: &RsConfig) -> Result<(), ConfigError> {
+        let cells = i64::from(cfg.size) * i64::from(cfg.size);
+        let bad = |m: String| Err(ConfigError(m));
+        if !(2..=MAX_SIZE).contains(&cfg.size) {
+            return bad(format!("grid side {} is outside 2..={MAX_SIZE}", cfg.size));
+        }
+        if cfg.rocks == 0 || cfg.rocks > MAX_ROCKS || cfg.rocks as i64 > cells {
+            return bad(format!(
+                "{} rocks on a {}x{} grid: need 1 to min({MAX_ROCKS}, cells)",
+                cfg.rocks, cfg.size, cfg.size
+            ));
+        }
+        if cfg.robots == 0 || cfg.robots > crate::runtime::MAX_TEAM {
+            return bad(format!("{} rovers: need 1 to {}", cfg.robots, crate::runtime::MAX_TEAM));
+        }
+        if cfg.period == 0 || cfg.horizon == 0 || cfg.horizon > 1 << 20 {
+            return bad(format!(
+                "horizon {} and period {}: need a period of at least 1 and a horizon of 1 to 2^20 steps",
+                cfg.horizon, cfg.period
+            ));
+        }
+        if !(cfg.discount > 0.0 && cfg.discount <= 1.0) {
+            return bad(format!("discount {} is outside (0, 1]", cfg.discount));
+        }
+        if !cfg.prior_logodds.is_finite() || cfg.prior_logodds.abs() > 700.0 {
+            return bad(format!(
+                "prior log-odds {} is not a finite number in [-700, 700]",
+                cfg.prior_logodds
+            ));
+        }
+        if !cfg.reward.is_finite() {
+            return bad(format!("reward {} is not finite", cfg.reward));
+        }
+        Ok(())
+    }
+
+    fn configure(args: &TestbedArgs) -> Result<RsConfig, ConfigError> {
+        let (size, rocks) = parse_map(&args.map)?;
+        let mut cfg = RsConfig::new(size, rocks, args.robots);
+        cfg.prior_logodds = args.prior_logodds;
+        Self::validate(&cfg)?;
+        Ok(cfg)
+    }
+
+    fn robots(cfg: &RsConfig) -> usize {
+        cfg.robots
+    }
+
+    fn timing(cfg: &RsConfig) -> Timing {
+        Timing {
+            horizon: cfg.horizon,
+            period: cfg.period,
+            discount: cfg.discount,
+        }
+    }
+
+    fn family(cfg: &RsConfig) -> Finite {
+        Finite::binary(cfg.rocks).expect("a validated configuration has rocks")
+    }
+
+    fn prior(cfg: &RsConfig) -> Vec<f64> {
+        Self::family(cfg).prior_logodds(cfg.prior_logodds)
+    }
+
+    fn resources(cfg: &RsConfig) -> Vec<f64> {
+        vec![1.0; cfg.rocks]
+    }
+
+    fn schema(cfg: &RsConfig) -> Schema {
+        schema(cfg)
+    }
+
+    fn world(cfg: &RsConfig, seed: u64, trial: u64) -> World {
+        World::new(cfg, seed, trial)
+    }
+
+    fn model(cfg: &RsConfig, seed: u64, trial: u64, robot: usize, oracle: Option<&World>) -> Rover {
+        let layout = Layout::draw(cfg, seed, trial);
+        Rover::new(
+            cfg,
+            &layout.rocks,
+            layout.starts[robot],
+            oracle.map(|w| w.truth().to_vec()),
+        )
+    }
+
+    /// A consumed rock (a negative change) is gone: availability 0, however many rovers
+    /// sampled it.
+    fn apply_resource(rho: &mut [f64], change: &SparseVec) {
+        for (r, v) in change.iter() {
+            if v < 0.0
+                && let Some(x) = rho.get_mut(r)
+            {
+                *x = 0.0;
             }
-        };
-        let exit_steps = |x: i32| (self.cfg.size - x).max(1) as usize;
-        let mut out = Vec::with_capacity(self.rocks.len() + 1);
-        for (r, &rock) in self.rocks.iter().enumerate() {
-            let avail = resources[r].clamp(0.0, 1.0);
-            if avail <= 1e-12 {
-                continue;
-            }
-            let script = self.script(r);
-            let readings = self.planned_readings(r, &script);
-            let p = self.p_good(eta, r);
-            let t_sample = script.actions.len() - 1;
-            // Exact enumeration of the two readings' outcomes.
-            let (mut value, mut p_sample) = (0.0, 0.0);
-            for o1 in [true, false] {
-                for o2 in [true, false] {
-                    let lik = |good: bool| {
-                        readings
-                            .iter()
-                            .zip([o1, o2])
-                            .map(|(rd, o)| if o == good { rd.accuracy } else { 1.0 - rd.accuracy })
-                            .product::<f64>()
-                    };
-                    let (lg, lb) = (lik(true), lik(false));
-                    let po = p * lg + (1.0 - p) * lb;
-                    if po <= 0.0 {
-                        continue;
-                    }
-                    let post = p * lg / po;
-                    // Expected reward of sampling: nothing if a teammate consumed it first.
-                    let sample_value = self.cfg.reward * avail * (2.0 * post - 1.0);
-                    // The executed rule samples when the posterior favors a good rock.
-                    if post > 0.5 {
-                        value += po * sample_value;
-                        p_sample += po;
-                    }
+        }
+    }
+
+    fn describe(cfg: &RsConfig) -> String {
+        format!("RockSample {}x{}", cfg.size, cfg.rocks)
+    }
+
+    fn kl(_cfg: &RsConfig, a: &[f64], b: &[f64]) -> f64 {
+        logodds_kl(a, b)
+    }
+}
+
+impl TestbedWorld<RockSample> for World {
+    fn state(&self, robot: usize) -> Cell {
+        self.position(robot)
+    }
+
+    fn is_active(&self, robot: usize) -> bool {
+        !self.has_exited(robot)
+    }
+
+    fn step(&mut self, robot: usize, t: u32, action: &Action) -> Outcome<Obs> {
+        let res = World::step(self, robot, t, *action);
+        Outcome {
+            reward: res.reward,
+            obs: Obs {
+                reading: res.reading,
+                sampled: res.sampled,
+                exited: res.exited,
+                cell: self.position(robot),
+            },
+        }
+    }
+
+    fn central(&self, keep: &dyn Fn(usize, u32) -> bool) -> Vec<f64> {
+        central_logodds_where(&self.cfg, &self.log, keep)
+    }
+
+    /// Fraction of rocks whose belief (P > 1/2) agrees with the truth; ties count 1/2.
+    fn belief_accuracy(&self, eta: &[f64]) -> f64 {
+        eta.iter()
+            .zip(&self.good)
+            .map(|(&lo, &good)| {
+                if lo == 0.0 {
+                    0.5
+                } else if (lo > 0.0) == good {
+                    1.0
+                } else {
+                    0.0
                 }
-            }
-            let total = disc(t_sample) * value + disc(t_sample + exit_steps(rock.0)) * self.cfg.reward;
-            let mut c = Candidate::new(r, total, FinitePlan { readings });
-            c.resource = SparseVec::from_pairs(vec![(r as u32, -avail * p_sample)]);
-            if c.resource.values()[0] == 0.0 {
-                c.resource = SparseVec::new();
-            }
-            out.push(c);
-        }
-        let exit = Candidate::new(
-            self.exit_policy(),
-            disc(exit_steps(self.pos.0) - 1) * self.cfg.reward,
-            FinitePlan::default(),
-        );
-        out.push(exit);
-        out
+            })
+            .sum::<f64>()
+            / self.cfg.rocks as f64
     }
 }

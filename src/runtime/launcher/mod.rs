@@ -3,7 +3,10 @@
 //! found with `std::env::current_exe()`), waits for them, and stops them all, on
 //! success, on a failure of any one of them, and on SIGINT or SIGTERM.
 
-use std::io::Write;
+mod output;
+
+pub use output::print_report;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode};
 use std::sync::Arc;
@@ -11,24 +14,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use hdrhistogram::Histogram;
 use rand::Rng;
 
 use super::faults::{FaultConfig, Faulty};
 use super::iox2::{Iox2, OnFull, Role, cleanup_dead_nodes};
-use super::protocol::MAX_TEAM;
 use super::world::WorldReport;
-use super::{TeamSpec, run_robot, world::run_world_for};
-use crate::experiment::Arm;
-use crate::testbed::rocksample::MAX_SIZE;
+use super::{TeamSettings, TeamSpec, run_robot, world::run_world_for};
+use crate::testbed::{Testbed, TestbedArgs, TestbedName, Visit};
 use crate::wire::Encoding;
-
-/// The testbeds a team can run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum TestbedName {
-    /// Cooperative RockSample.
-    Rocksample,
-}
+use output::{write_hdr_logs, write_json};
 
 /// Value encodings on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -42,15 +36,12 @@ pub enum EncodingName {
 /// What the world and every robot of a team must agree on (the launcher passes it on).
 #[derive(Debug, Clone, clap::Args)]
 pub struct TeamArgs {
-    /// The testbed.
-    #[arg(long, value_enum, default_value = "rocksample")]
-    pub testbed: TestbedName,
-    /// RockSample map as GRIDxROCKS.
-    #[arg(long, default_value = "7x8")]
-    pub map: String,
-    /// Number of robots (1 to 64).
-    #[arg(long, default_value_t = 3)]
-    pub robots: usize,
+    /// The testbed (rocksample).
+    #[arg(long, default_value = "rocksample")]
+    pub testbed: String,
+    #[command(flatten)]
+    /// The testbed's settings.
+    pub bed: TestbedArgs,
     /// Episodes to run one after the other (trials TRIAL, TRIAL+1, ...).
     #[arg(long, default_value_t = 1)]
     pub episodes: u64,
@@ -66,9 +57,6 @@ pub struct TeamArgs {
     /// Value encoding of the increment blocks (f64 reproduces the in-process run exactly).
     #[arg(long, value_enum, default_value = "f64")]
     pub encoding: EncodingName,
-    /// Common prior log-odds.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-    pub prior_logodds: f64,
     /// Seconds to wait for every process to connect.
     #[arg(long, default_value_t = 20.0)]
     pub startup_timeout: f64,
@@ -117,8 +105,8 @@ pub struct FaultArgs {
 impl FaultArgs {
     /// Validate into the fault configuration of robot `receiver` of the team `spec`
     /// (`None`: no faults). Faults need a tolerant team.
-    pub fn config(&self, spec: &TeamSpec, receiver: usize) -> anyhow::Result<Option<FaultConfig>> {
-        let (team_seed, team) = (spec.seed, spec.robots);
+    pub fn config<T: Testbed>(&self, spec: &TeamSpec<T>, receiver: usize) -> anyhow::Result<Option<FaultConfig>> {
+        let (team_seed, team) = (spec.seed(), spec.robots());
         for (name, p) in [
             ("--drop", self.drop),
             ("--delay-prob", self.delay_prob),
@@ -160,7 +148,7 @@ impl FaultArgs {
             seed: self.fault_seed.unwrap_or(team_seed),
         };
         let none = cfg.drop == 0.0 && cfg.delay_prob == 0.0 && cfg.dup == 0.0 && !cfg.reorder && !any_link;
-        if !none && !spec.tolerant {
+        if !none && !spec.tolerant() {
             bail!("fault injection (--drop, --delay, --dup, --reorder, --link-drop) needs --tolerate-faults");
         }
         Ok((!none).then_some(cfg))
@@ -191,100 +179,80 @@ impl FaultArgs {
 }
 
 impl TeamArgs {
-    /// Validate into a [`TeamSpec`].
-    pub fn spec(&self) -> anyhow::Result<TeamSpec> {
-        let (g, r) = self
-            .map
-            .split_once(['x', 'X'])
-            .with_context(|| format!("--map {:?}: expected GRIDxROCKS, e.g. 7x8", self.map))?;
-        let size: i32 = g
-            .parse()
-            .with_context(|| format!("--map {:?}: bad grid size", self.map))?;
-        let rocks: usize = r
-            .parse()
-            .with_context(|| format!("--map {:?}: bad rock count", self.map))?;
-        if !(2..=MAX_SIZE).contains(&size) || rocks == 0 || rocks > (size as usize).pow(2).min(u16::MAX as usize) {
-            bail!(
-                "--map {:?}: need a grid of 2 to {MAX_SIZE} and 1 rock to one per cell",
-                self.map
-            );
-        }
-        if self.robots == 0 || self.robots > MAX_TEAM {
-            bail!("--robots {}: a team has 1 to {MAX_TEAM} robots", self.robots);
-        }
-        if self.episodes == 0 {
-            bail!("--episodes must be at least 1");
-        }
-        let arm = Arm::parse(&self.arm, None)?;
-        if arm.fusion.is_none() || arm.oracle {
-            bail!(
-                "--arm {}: a team shares beliefs and never sees the truth; Local and Oracle are experiment arms only",
-                self.arm
-            );
-        }
+    /// The testbed named by `--testbed` (the error names the ones that exist).
+    pub fn testbed(&self) -> anyhow::Result<TestbedName> {
+        TestbedName::parse(&self.testbed).map_err(|e| anyhow::anyhow!("--testbed: {e}"))
+    }
+
+    /// Validate into a [`TeamSpec`] of testbed `T`.
+    pub fn spec<T: Testbed>(&self) -> anyhow::Result<TeamSpec<T>> {
         for (name, v) in [
             ("--startup-timeout", self.startup_timeout),
             ("--phase-timeout", self.phase_timeout),
         ] {
-            if !(v.is_finite() && v > 0.0) {
-                bail!("{name} {v}: must be a positive number of seconds");
+            if !(v.is_finite() && v > 0.0 && v <= 86_400.0) {
+                bail!("{name} {v}: must be a positive number of seconds, at most a day");
             }
         }
-        if !self.prior_logodds.is_finite() {
-            bail!("--prior-logodds must be finite");
-        }
-        if !(self.wait_ms.is_finite() && self.wait_ms > 0.0) {
+        if !(self.wait_ms.is_finite() && self.wait_ms > 0.0 && self.wait_ms <= 86_400e3) {
             bail!("--wait-ms {}: must be a positive number of milliseconds", self.wait_ms);
         }
-        if self.tolerate_faults && arm.fusion != Some(crate::fusion::FusionRule::Exact) {
-            bail!(
-                "--tolerate-faults with --arm {}: only exact fusion (CF) folds late increments and repairs",
-                self.arm
-            );
-        }
-        Ok(TeamSpec {
-            size,
-            rocks,
-            robots: self.robots,
+        let config = T::configure(&self.bed)?;
+        Ok(TeamSpec::new(TeamSettings {
+            config,
             seed: self.seed,
             trial: self.trial,
             episodes: self.episodes,
-            arm,
+            arm: self.arm.clone(),
             encoding: match self.encoding {
                 EncodingName::F64 => Encoding::F64,
                 EncodingName::F32 => Encoding::F32,
             },
-            prior_logodds: self.prior_logodds,
             startup_timeout: Duration::from_secs_f64(self.startup_timeout),
             phase_timeout: Duration::from_secs_f64(self.phase_timeout),
             tolerant: self.tolerate_faults,
             wait: Duration::from_secs_f64(self.wait_ms / 1e3),
-        })
+        })?)
     }
+}
 
-    /// The arguments as they are passed on to the world and robot processes.
-    fn to_args(&self) -> Vec<String> {
-        let enc = match self.encoding {
-            EncodingName::F64 => "f64",
-            EncodingName::F32 => "f32",
-        };
-        [
-            ("--map", self.map.clone()),
-            ("--robots", self.robots.to_string()),
-            ("--episodes", self.episodes.to_string()),
-            ("--seed", self.seed.to_string()),
-            ("--trial", self.trial.to_string()),
-            ("--arm", self.arm.clone()),
-            ("--encoding", enc.to_string()),
-            ("--prior-logodds", self.prior_logodds.to_string()),
-            ("--startup-timeout", self.startup_timeout.to_string()),
-            ("--phase-timeout", self.phase_timeout.to_string()),
-            ("--wait-ms", self.wait_ms.to_string()),
-        ]
-        .into_iter()
-        .flat_map(|(k, v)| [k.to_string(), v])
-        .chain(self.tolerate_faults.then(|| "--tolerate-faults".to_string()))
-        .collect()
+/// A specification file the launcher writes for its children: the testbed's name and
+/// the serialized [`TeamSpec`].
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+struct SpecFile {
+    testbed: TestbedName,
+    spec: serde_json::Value,
+}
+
+/// Read the testbed named in a specification file.
+fn spec_file_testbed(path: &Path) -> anyhow::Result<(TestbedName, String)> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading the team specification {}", path.display()))?;
+    let f: SpecFile =
+        serde_json::from_str(&text).with_context(|| format!("{}: not a fedaif team specification", path.display()))?;
+    Ok((f.testbed, f.spec.to_string()))
+}
+
+/// The team of a world or robot process: from `--spec FILE` when given (as the
+/// launcher passes it), otherwise from the team options.
+fn child_spec<T: Testbed>(file: Option<&(TestbedName, String)>, team: &TeamArgs) -> anyhow::Result<TeamSpec<T>> {
+    match file {
+        Some((_, json)) => Ok(TeamSpec::from_json(json)?),
+        None => team.spec(),
+    }
+}
+
+/// The testbed of a world or robot process.
+fn child_testbed(
+    spec: &Option<PathBuf>,
+    team: &TeamArgs,
+) -> anyhow::Result<(TestbedName, Option<(TestbedName, String)>)> {
+    match spec {
+        Some(p) => {
+            let f = spec_file_testbed(p)?;
+            Ok((f.0, Some(f)))
+        }
+        None => Ok((team.testbed()?, None)),
     }
 }
 
@@ -305,6 +273,10 @@ pub struct WorldArgs {
     /// Run identifier: the team's service names carry it.
     #[arg(long)]
     pub run: String,
+    /// Read the team from this specification file (as `fedaif team` writes it for its
+    /// children) instead of the team options.
+    #[arg(long)]
+    pub spec: Option<PathBuf>,
     #[command(flatten)]
     /// The team.
     pub team: TeamArgs,
@@ -325,6 +297,10 @@ pub struct RobotArgs {
     /// This robot's id, 0 to robots − 1.
     #[arg(long)]
     pub id: usize,
+    /// Read the team from this specification file (as `fedaif team` writes it for its
+    /// children) instead of the team options.
+    #[arg(long)]
+    pub spec: Option<PathBuf>,
     #[command(flatten)]
     /// The team.
     pub team: TeamArgs,
@@ -401,16 +377,27 @@ fn die_with_launcher() {
 pub fn world_main(args: &WorldArgs) -> anyhow::Result<()> {
     die_with_launcher();
     check_run_id(&args.run)?;
-    let spec = args.team.spec()?;
+    let (testbed, file) = child_testbed(&args.spec, &args.team)?;
+    struct W<'a>(&'a WorldArgs, Option<(TestbedName, String)>);
+    impl Visit for W<'_> {
+        type Out = anyhow::Result<()>;
+        fn visit<T: Testbed>(self) -> anyhow::Result<()> {
+            world_for::<T>(self.0, child_spec(self.1.as_ref(), &self.0.team)?)
+        }
+    }
+    testbed.visit(W(args, file))
+}
+
+fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> anyhow::Result<()> {
     if let Err(e) = cleanup_dead_nodes() {
-        eprintln!("fedaif world: warning: cleaning up after earlier crashed runs: {e}");
+        tracing::warn!("fedaif world: cleaning up after earlier crashed runs: {e}");
     }
     let stop_after = match args.stop_after {
-        Some(s) if s.is_finite() && s >= 0.0 => Some(Duration::from_secs_f64(s)),
+        Some(s) if s.is_finite() && (0.0..=1e9).contains(&s) => Some(Duration::from_secs_f64(s)),
         Some(s) => bail!("--stop-after {s}: must be a number of seconds, 0 or more"),
         None => None,
     };
-    let mut t = Iox2::open_with(&args.run, Role::World, spec.robots, on_full(&spec))
+    let mut t = Iox2::open_with(&args.run, Role::World, spec.robots(), on_full(&spec))
         .context("opening the world's transport")?;
     let report = run_world_for(&mut t, &spec, stop_after)?;
     drop(t);
@@ -421,7 +408,7 @@ pub fn world_main(args: &WorldArgs) -> anyhow::Result<()> {
     if let Some(dir) = &args.out.hdr_log {
         write_hdr_logs(dir, &report).with_context(|| format!("writing interval logs into {}", dir.display()))?;
     }
-    if spec.tolerant {
+    if spec.tolerant() {
         let failed = soak_failures(&spec, &report);
         if !failed.is_empty() {
             bail!(
@@ -434,21 +421,21 @@ pub fn world_main(args: &WorldArgs) -> anyhow::Result<()> {
 }
 
 /// A tolerant team skips a stalled subscriber instead of failing.
-fn on_full(spec: &TeamSpec) -> OnFull {
-    if spec.tolerant { OnFull::Skip } else { OnFull::Fail }
+fn on_full<T: Testbed>(spec: &TeamSpec<T>) -> OnFull {
+    if spec.tolerant() { OnFull::Skip } else { OnFull::Fail }
 }
 
 /// Tolerance for |η_robot − η_central| after repair: the f64 encoding carries every
 /// increment exactly, so only summation order separates the two (f32 rounds each value).
-fn deviation_tolerance(spec: &TeamSpec) -> f64 {
-    match spec.encoding {
+fn deviation_tolerance<T: Testbed>(spec: &TeamSpec<T>) -> f64 {
+    match spec.encoding() {
         Encoding::F64 => 1e-12,
         Encoding::F32 => 1e-5,
     }
 }
 
 /// What a tolerant run's checks found wrong, per episode (empty: every check passed).
-pub fn soak_failures(spec: &TeamSpec, r: &WorldReport) -> Vec<String> {
+pub fn soak_failures<T: Testbed>(spec: &TeamSpec<T>, r: &WorldReport) -> Vec<String> {
     let tol = deviation_tolerance(spec);
     let mut out = Vec::new();
     for e in &r.episodes {
@@ -482,21 +469,34 @@ pub fn soak_failures(spec: &TeamSpec, r: &WorldReport) -> Vec<String> {
 pub fn robot_main(args: &RobotArgs) -> anyhow::Result<()> {
     die_with_launcher();
     check_run_id(&args.run)?;
-    let spec = args.team.spec()?;
-    if args.id >= spec.robots {
-        bail!("--id {}: the team has robots 0 to {}", args.id, spec.robots - 1);
+    let (testbed, file) = child_testbed(&args.spec, &args.team)?;
+    struct R<'a>(&'a RobotArgs, Option<(TestbedName, String)>);
+    impl Visit for R<'_> {
+        type Out = anyhow::Result<()>;
+        fn visit<T: Testbed>(self) -> anyhow::Result<()> {
+            robot_for::<T>(self.0, child_spec(self.1.as_ref(), &self.0.team)?)
+        }
+    }
+    testbed.visit(R(args, file))
+}
+
+fn robot_for<T: Testbed>(args: &RobotArgs, spec: TeamSpec<T>) -> anyhow::Result<()> {
+    if args.id >= spec.robots() {
+        bail!("--id {}: the team has robots 0 to {}", args.id, spec.robots() - 1);
     }
     let faults = args.faults.config(&spec, args.id)?;
-    let t = Iox2::open_with(&args.run, Role::Robot(args.id), spec.robots, on_full(&spec))
+    let t = Iox2::open_with(&args.run, Role::Robot(args.id), spec.robots(), on_full(&spec))
         .with_context(|| format!("opening robot {}'s transport", args.id))?;
     let counters = match faults {
         Some(cfg) => run_robot(&mut Faulty::new(t, args.id as u32, cfg), &spec, args.id)?,
         None => run_robot(&mut { t }, &spec, args.id)?,
     };
     if counters.rejected > 0 || counters.rejected_control > 0 {
-        eprintln!(
+        tracing::warn!(
             "robot {}: dropped {} invalid blocks and {} invalid control messages",
-            args.id, counters.rejected, counters.rejected_control
+            args.id,
+            counters.rejected,
+            counters.rejected_control
         );
     }
     Ok(())
@@ -529,9 +529,17 @@ fn stop_all(parties: &mut [Party], grace: Duration) {
 
 /// Entry point of `fedaif team`: start the world and the robots, wait, stop them all.
 pub fn team_main(args: &LaunchArgs) -> anyhow::Result<ExitCode> {
-    let spec = args.team.spec()?;
-    args.faults.config(&spec, 0)?;
-    launch(&args.team, &args.faults, &args.out, args.run.as_deref(), None)
+    struct L<'a>(&'a LaunchArgs);
+    impl Visit for L<'_> {
+        type Out = anyhow::Result<ExitCode>;
+        fn visit<T: Testbed>(self) -> Self::Out {
+            let a = self.0;
+            let spec = a.team.spec::<T>()?;
+            a.faults.config(&spec, 0)?;
+            launch(&spec, &a.faults, &a.out, a.run.as_deref(), None)
+        }
+    }
+    args.team.testbed()?.visit(L(args))
 }
 
 /// Entry point of `fedaif soak`: a tolerant team under faults and crashes for a set time.
@@ -540,7 +548,6 @@ pub fn soak_main(args: &SoakArgs) -> anyhow::Result<ExitCode> {
     team.tolerate_faults = true;
     // Episodes until the time is up (the world ends the run).
     team.episodes = 1_000_000;
-    args.faults.config(&team.spec()?, 0)?;
     if !(args.minutes.is_finite() && args.minutes > 0.0) {
         bail!("--minutes {}: must be a positive number", args.minutes);
     }
@@ -554,7 +561,16 @@ pub fn soak_main(args: &SoakArgs) -> anyhow::Result<ExitCode> {
         seconds: args.minutes * 60.0,
         kill_every: (args.kill_every > 0.0).then(|| Duration::from_secs_f64(args.kill_every)),
     };
-    launch(&team, &args.faults, &args.out, args.run.as_deref(), Some(plan))
+    struct S<'a>(&'a SoakArgs, TeamArgs, SoakPlan);
+    impl Visit for S<'_> {
+        type Out = anyhow::Result<ExitCode>;
+        fn visit<T: Testbed>(self) -> Self::Out {
+            let spec = self.1.spec::<T>()?;
+            self.0.faults.config(&spec, 0)?;
+            launch(&spec, &self.0.faults, &self.0.out, self.0.run.as_deref(), Some(self.2))
+        }
+    }
+    team.testbed()?.visit(S(args, team.clone(), plan))
 }
 
 /// A soak run's schedule.
@@ -564,14 +580,13 @@ struct SoakPlan {
     kill_every: Option<Duration>,
 }
 
-fn launch(
-    team: &TeamArgs,
+fn launch<T: Testbed>(
+    spec: &TeamSpec<T>,
     faults: &FaultArgs,
     out: &OutputArgs,
     run: Option<&str>,
     soak: Option<SoakPlan>,
 ) -> anyhow::Result<ExitCode> {
-    let spec = team.spec()?;
     let run = match run {
         Some(r) => r.to_string(),
         None => format!(
@@ -587,15 +602,23 @@ fn launch(
     // A failed clean-up does not stop this run: its services have names of their own.
     match cleanup_dead_nodes() {
         Ok(0) => {}
-        Ok(stale) => eprintln!("fedaif: removed {stale} dead iceoryx2 node(s) left by an earlier run"),
-        Err(e) => eprintln!("fedaif: warning: cleaning up after earlier crashed runs: {e}"),
+        Ok(stale) => tracing::info!("fedaif: removed {stale} dead iceoryx2 node(s) left by an earlier run"),
+        Err(e) => tracing::warn!("fedaif: cleaning up after earlier crashed runs: {e}"),
     }
     let exe = std::env::current_exe().context("finding this executable to start the world and the robots")?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing the signal handlers")?;
     }
-    let team_args = team.to_args();
+    // The children read the team from one file: the specification as validated here.
+    let spec_path = std::env::temp_dir().join(format!("fedaif-{run}.spec.json"));
+    let file = SpecFile {
+        testbed: TestbedName::parse(T::NAME)?,
+        spec: serde_json::from_str(&spec.to_json()).expect("a specification is JSON"),
+    };
+    std::fs::write(&spec_path, serde_json::to_string(&file)?)
+        .with_context(|| format!("writing the team specification {}", spec_path.display()))?;
+    let _remove_spec = RemoveOnDrop(spec_path.clone());
     let spawn = |name: String, mut cmd: Command| -> anyhow::Result<Party> {
         // The children stop when the launcher dies, even by SIGKILL (see `die_with_launcher`).
         cmd.env(LAUNCHED_BY, std::process::id().to_string());
@@ -616,13 +639,14 @@ fn launch(
             .arg(&run)
             .arg("--id")
             .arg(i.to_string())
-            .args(&team_args)
+            .arg("--spec")
+            .arg(&spec_path)
             .args(faults.to_args());
         robot
     };
-    let mut parties = Vec::with_capacity(spec.robots + 1);
+    let mut parties = Vec::with_capacity(spec.robots() + 1);
     let mut world = Command::new(&exe);
-    world.arg("world").arg("--run").arg(&run).args(&team_args);
+    world.arg("world").arg("--run").arg(&run).arg("--spec").arg(&spec_path);
     if let Some(j) = &out.json {
         world.arg("--json").arg(j);
     }
@@ -633,7 +657,7 @@ fn launch(
         world.arg("--stop-after").arg(plan.seconds.to_string());
     }
     parties.push(spawn("the world".into(), world)?);
-    for i in 0..spec.robots {
+    for i in 0..spec.robots() {
         match spawn(format!("robot {i}"), robot_cmd(i)) {
             Ok(p) => parties.push(p),
             Err(e) => {
@@ -698,8 +722,8 @@ fn launch(
         }
         if let Some(at) = next_kill.filter(|at| Instant::now() >= *at) {
             let victim = 1
-                + (crate::rng::stream(spec.seed, kills, 0, 0, crate::rng::Purpose::Faults)
-                    .random_range(0..spec.robots));
+                + (crate::rng::stream(spec.seed(), kills, 0, 0, crate::rng::Purpose::Faults)
+                    .random_range(0..spec.robots()));
             let p = &mut parties[victim];
             if p.status.is_none() {
                 let _ = p.child.kill();
@@ -730,202 +754,11 @@ fn launch(
     result
 }
 
-fn percentiles(h: &Histogram<u64>, scale: f64) -> String {
-    if h.is_empty() {
-        return format!("{:>10} {:>10} {:>10} {:>10} {:>10} {:>8}", "-", "-", "-", "-", "-", 0);
-    }
-    let q = |p: f64| h.value_at_quantile(p) as f64 / scale;
-    format!(
-        "{:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>8}",
-        q(0.5),
-        q(0.9),
-        q(0.99),
-        q(0.999),
-        h.max() as f64 / scale,
-        h.len()
-    )
-}
+/// Removes a file when dropped (the launcher's specification file, on every exit path).
+struct RemoveOnDrop(PathBuf);
 
-/// Print the run's report: episodes, latency percentiles, message sizes.
-pub fn print_report(out: &mut dyn Write, spec: &TeamSpec, r: &WorldReport) -> std::io::Result<()> {
-    writeln!(
-        out,
-        "fedaif team: RockSample {}x{}, {} robots, arm {}, {} episode(s), seed {}",
-        spec.size, spec.rocks, spec.robots, spec.arm.name, spec.episodes, spec.seed
-    )?;
-    for e in &r.episodes {
-        writeln!(
-            out,
-            "  trial {:>4}: reward {:>7.2}, {} rounds, KL(central || robot) {:.3e}",
-            e.trial, e.reward, e.rounds, e.kl
-        )?;
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
     }
-    writeln!(
-        out,
-        "\nlatency (µs)         {:>10} {:>10} {:>10} {:>10} {:>10} {:>8}",
-        "p50", "p90", "p99", "p99.9", "max", "count"
-    )?;
-    writeln!(out, "  commitment phase   {}", percentiles(&r.hist.commitment, 1e3))?;
-    writeln!(out, "  commitment hop     {}", percentiles(&r.hist.hop, 1e3))?;
-    writeln!(out, "  act phase / step   {}", percentiles(&r.hist.act_step, 1e3))?;
-    writeln!(out, "  fusion phase       {}", percentiles(&r.hist.fusion, 1e3))?;
-    writeln!(out, "\nblocks by kind     count  payload B/block  wire B/block")?;
-    for (kind, k) in &r.kinds {
-        writeln!(
-            out,
-            "  {:<16} {:>6} {:>16.1} {:>13.1}",
-            kind,
-            k.blocks,
-            k.payload as f64 / k.blocks.max(1) as f64,
-            k.wire as f64 / k.blocks.max(1) as f64
-        )?;
-    }
-    let blocks: u64 = r.kinds.values().map(|k| k.blocks).sum();
-    let bytes: u64 = r.kinds.values().map(|k| k.wire).sum();
-    writeln!(
-        out,
-        "  per round: {:.1} blocks, {:.0} bytes on the wire ({} rounds)",
-        blocks as f64 / r.rounds.max(1) as f64,
-        bytes as f64 / r.rounds.max(1) as f64,
-        r.rounds
-    )?;
-    writeln!(
-        out,
-        "  rejected: {} blocks, {} control messages (dropped, no belief changed)",
-        r.rejected_blocks, r.rejected_control
-    )?;
-    for (cause, n) in &r.rejected_by_cause {
-        writeln!(out, "    {cause}: {n}")?;
-    }
-    writeln!(
-        out,
-        "  wall clock after the handshake: {:.3} s",
-        r.elapsed.as_secs_f64()
-    )?;
-    if spec.tolerant {
-        print_resilience(out, spec, r)?;
-    }
-    Ok(())
-}
-
-/// The fault-tolerance part of the report: faults, repair, crashes, and the checks.
-fn print_resilience(out: &mut dyn Write, spec: &TeamSpec, r: &WorldReport) -> std::io::Result<()> {
-    let x = &r.resilience;
-    let c = &x.robots;
-    let sent: u64 = r
-        .kinds
-        .iter()
-        .filter(|(k, _)| **k != "snapshot")
-        .map(|(_, k)| k.blocks)
-        .sum::<u64>()
-        .saturating_sub(x.retransmitted_seen);
-    writeln!(
-        out,
-        "\nfaults and repair (robot counters summed over every robot process)"
-    )?;
-    writeln!(out, "  rounds {}, episodes {}", r.rounds, r.episodes.len())?;
-    writeln!(
-        out,
-        "  blocks sent {sent} (first copies, snapshots excluded); received: dropped {}, delayed {}, duplicated {}",
-        c.dropped, c.delayed, c.duplicated
-    )?;
-    writeln!(
-        out,
-        "  repair: {} requests, {} blocks retransmitted by robots, {} by the world's archive; {} repeats ignored",
-        c.requests, c.retransmitted, x.archive_answers, c.duplicates
-    )?;
-    writeln!(
-        out,
-        "  rejected: {} by the world, {} by robots; stale {}, too far in the future {}; anticipated slots skipped {}",
-        r.rejected_blocks, c.rejected, c.stale, c.future, c.skipped
-    )?;
-    writeln!(
-        out,
-        "  crashes detected {}, recoveries {}, robot-rounds skipped while dead {}",
-        x.crashes, x.recoveries, x.skipped_slots
-    )?;
-    let max_dev = r.episodes.iter().map(|e| e.max_deviation).fold(0.0, f64::max);
-    let mismatched = r.episodes.iter().filter(|e| !e.ledger_mismatch.is_empty()).count();
-    let improper = r.episodes.iter().map(|e| e.improper.len() as u64).sum::<u64>() + c.improper;
-    let missing = r.episodes.iter().map(|e| spec.robots - e.reported.len()).sum::<usize>();
-    writeln!(
-        out,
-        "  after repair: largest |eta_robot - eta_central| {max_dev:.3e}; episodes with a ledger unlike the data log {mismatched}; properness violations {improper}; end-of-episode reports missing (robot dead) {missing}"
-    )
-}
-
-fn write_json(path: &Path, spec: &TeamSpec, r: &WorldReport) -> std::io::Result<()> {
-    let episodes: Vec<serde_json::Value> = r
-        .episodes
-        .iter()
-        .map(|e| {
-            serde_json::json!({
-                "trial": e.trial,
-                "reward": e.reward,
-                "rounds": e.rounds,
-                "kl": e.kl,
-                "reported": e.reported,
-                "final_eta": e.final_eta,
-                "central": e.central,
-                "published_central": e.published_central,
-                "max_deviation": e.max_deviation,
-                "published": e.published,
-                "ledger_mismatch": e.ledger_mismatch,
-                "improper": e.improper,
-                "actions": e.actions.iter().map(|a| a.iter().map(|(t, x)| format!("{t}:{x:?}")).collect::<Vec<_>>()).collect::<Vec<_>>(),
-            })
-        })
-        .collect();
-    let json = serde_json::json!({
-        "seed": spec.seed, "trial": spec.trial, "robots": spec.robots, "arm": spec.arm.name,
-        "rejected_blocks": r.rejected_blocks, "rejected_by_cause": r.rejected_by_cause,
-        "rejected_control": r.rejected_control,
-        "tolerant": spec.tolerant,
-        "rounds": r.rounds,
-        "resilience": {
-            "crashes": r.resilience.crashes, "recoveries": r.resilience.recoveries,
-            "skipped_slots": r.resilience.skipped_slots,
-            "retransmitted_seen": r.resilience.retransmitted_seen,
-            "archive_answers": r.resilience.archive_answers,
-            "requests_seen": r.resilience.requests_seen,
-            "robots": {
-                "sent": r.resilience.robots.sent, "received": r.resilience.robots.received,
-                "rejected": r.resilience.robots.rejected, "stale": r.resilience.robots.stale,
-                "future": r.resilience.robots.future, "duplicates": r.resilience.robots.duplicates,
-                "requests": r.resilience.robots.requests, "retransmitted": r.resilience.robots.retransmitted,
-                "skipped": r.resilience.robots.skipped, "improper": r.resilience.robots.improper,
-                "dropped": r.resilience.robots.dropped, "delayed": r.resilience.robots.delayed,
-                "duplicated": r.resilience.robots.duplicated,
-            },
-        },
-        "failures": if spec.tolerant { soak_failures(spec, r) } else { Vec::new() },
-        "episodes": episodes,
-    });
-    std::fs::write(path, serde_json::to_string_pretty(&json)? + "\n")
-}
-
-fn write_hdr_logs(dir: &Path, r: &WorldReport) -> std::io::Result<()> {
-    use hdrhistogram::serialization::V2Serializer;
-    use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
-    std::fs::create_dir_all(dir)?;
-    let mut all: Vec<(String, &Histogram<u64>)> = vec![
-        ("commitment_ns".into(), &r.hist.commitment),
-        ("hop_ns".into(), &r.hist.hop),
-        ("act_step_ns".into(), &r.hist.act_step),
-        ("fusion_ns".into(), &r.hist.fusion),
-    ];
-    for (k, h) in &r.hist.block_size {
-        all.push((format!("block_bytes_{k}"), h));
-    }
-    for (name, h) in all {
-        let mut file = std::fs::File::create(dir.join(format!("{name}.hlog")))?;
-        let mut ser = V2Serializer::new();
-        let mut w = IntervalLogWriterBuilder::new()
-            .add_comment(&format!("fedaif {name}"))
-            .with_start_time(std::time::SystemTime::now())
-            .begin_log_with(&mut file, &mut ser)?;
-        w.write_histogram(h, Duration::ZERO, r.elapsed, Tag::new(&name))
-            .map_err(|e| std::io::Error::other(format!("{e:?}")))?;
-    }
-    Ok(())
 }

@@ -1,0 +1,220 @@
+//! The run's report: the table on stdout, the JSON file and the HdrHistogram logs.
+
+use std::io::Write;
+use std::path::Path;
+use std::time::Duration;
+
+use hdrhistogram::Histogram;
+
+use super::super::TeamSpec;
+use super::super::world::WorldReport;
+use super::soak_failures;
+use crate::testbed::Testbed;
+
+fn percentiles(h: &Histogram<u64>, scale: f64) -> String {
+    if h.is_empty() {
+        return format!("{:>10} {:>10} {:>10} {:>10} {:>10} {:>8}", "-", "-", "-", "-", "-", 0);
+    }
+    let q = |p: f64| h.value_at_quantile(p) as f64 / scale;
+    format!(
+        "{:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>8}",
+        q(0.5),
+        q(0.9),
+        q(0.99),
+        q(0.999),
+        h.max() as f64 / scale,
+        h.len()
+    )
+}
+
+/// Print the run's report: episodes, latency percentiles, message sizes.
+pub fn print_report<T: Testbed>(out: &mut dyn Write, spec: &TeamSpec<T>, r: &WorldReport) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "fedaif team: {}, {} robots, arm {}, {} episode(s), seed {}",
+        T::describe(spec.config()),
+        spec.robots(),
+        spec.arm().name,
+        spec.episodes(),
+        spec.seed()
+    )?;
+    for e in &r.episodes {
+        writeln!(
+            out,
+            "  trial {:>4}: reward {:>7.2}, {} rounds, KL(central || robot) {:.3e}",
+            e.trial, e.reward, e.rounds, e.kl
+        )?;
+    }
+    writeln!(
+        out,
+        "\nlatency (µs)         {:>10} {:>10} {:>10} {:>10} {:>10} {:>8}",
+        "p50", "p90", "p99", "p99.9", "max", "count"
+    )?;
+    writeln!(out, "  commitment phase   {}", percentiles(&r.hist.commitment, 1e3))?;
+    writeln!(out, "  commitment hop     {}", percentiles(&r.hist.hop, 1e3))?;
+    writeln!(out, "  act phase / step   {}", percentiles(&r.hist.act_step, 1e3))?;
+    writeln!(out, "  fusion phase       {}", percentiles(&r.hist.fusion, 1e3))?;
+    writeln!(out, "\nblocks by kind     count  payload B/block  wire B/block")?;
+    for (kind, k) in &r.kinds {
+        writeln!(
+            out,
+            "  {:<16} {:>6} {:>16.1} {:>13.1}",
+            kind,
+            k.blocks,
+            k.payload as f64 / k.blocks.max(1) as f64,
+            k.wire as f64 / k.blocks.max(1) as f64
+        )?;
+    }
+    let blocks: u64 = r.kinds.values().map(|k| k.blocks).sum();
+    let bytes: u64 = r.kinds.values().map(|k| k.wire).sum();
+    writeln!(
+        out,
+        "  per round: {:.1} blocks, {:.0} bytes on the wire ({} rounds)",
+        blocks as f64 / r.rounds.max(1) as f64,
+        bytes as f64 / r.rounds.max(1) as f64,
+        r.rounds
+    )?;
+    writeln!(
+        out,
+        "  rejected: {} blocks, {} control messages (dropped, no belief changed)",
+        r.rejected_blocks, r.rejected_control
+    )?;
+    for (cause, n) in &r.rejected_by_cause {
+        writeln!(out, "    {cause}: {n}")?;
+    }
+    writeln!(
+        out,
+        "  wall clock after the handshake: {:.3} s",
+        r.elapsed.as_secs_f64()
+    )?;
+    if spec.tolerant() {
+        print_resilience(out, spec, r)?;
+    }
+    Ok(())
+}
+
+/// The fault-tolerance part of the report: faults, repair, crashes, and the checks.
+fn print_resilience<T: Testbed>(out: &mut dyn Write, spec: &TeamSpec<T>, r: &WorldReport) -> std::io::Result<()> {
+    let x = &r.resilience;
+    let c = &x.robots;
+    let sent: u64 = r
+        .kinds
+        .iter()
+        .filter(|(k, _)| **k != "snapshot")
+        .map(|(_, k)| k.blocks)
+        .sum::<u64>()
+        .saturating_sub(x.retransmitted_seen);
+    writeln!(
+        out,
+        "\nfaults and repair (robot counters summed over every robot process)"
+    )?;
+    writeln!(out, "  rounds {}, episodes {}", r.rounds, r.episodes.len())?;
+    writeln!(
+        out,
+        "  blocks sent {sent} (first copies, snapshots excluded); received: dropped {}, delayed {}, duplicated {}",
+        c.dropped, c.delayed, c.duplicated
+    )?;
+    writeln!(
+        out,
+        "  repair: {} requests, {} blocks retransmitted by robots, {} by the world's archive; {} repeats ignored",
+        c.requests, c.retransmitted, x.archive_answers, c.duplicates
+    )?;
+    writeln!(
+        out,
+        "  rejected: {} by the world, {} by robots; stale {}, too far in the future {}; anticipated slots skipped {}",
+        r.rejected_blocks, c.rejected, c.stale, c.future, c.skipped
+    )?;
+    writeln!(
+        out,
+        "  crashes detected {}, recoveries {}, robot-rounds skipped while dead {}",
+        x.crashes, x.recoveries, x.skipped_slots
+    )?;
+    let max_dev = r.episodes.iter().map(|e| e.max_deviation).fold(0.0, f64::max);
+    let mismatched = r.episodes.iter().filter(|e| !e.ledger_mismatch.is_empty()).count();
+    let improper = r.episodes.iter().map(|e| e.improper.len() as u64).sum::<u64>() + c.improper;
+    let missing = r
+        .episodes
+        .iter()
+        .map(|e| spec.robots() - e.reported.len())
+        .sum::<usize>();
+    writeln!(
+        out,
+        "  after repair: largest |eta_robot - eta_central| {max_dev:.3e}; episodes with a ledger unlike the data log {mismatched}; properness violations {improper}; end-of-episode reports missing (robot dead) {missing}"
+    )
+}
+
+pub(super) fn write_json<T: Testbed>(path: &Path, spec: &TeamSpec<T>, r: &WorldReport) -> std::io::Result<()> {
+    let episodes: Vec<serde_json::Value> = r
+        .episodes
+        .iter()
+        .map(|e| {
+            serde_json::json!({
+                "trial": e.trial,
+                "reward": e.reward,
+                "rounds": e.rounds,
+                "kl": e.kl,
+                "reported": e.reported,
+                "final_eta": e.final_eta,
+                "central": e.central,
+                "published_central": e.published_central,
+                "max_deviation": e.max_deviation,
+                "published": e.published,
+                "ledger_mismatch": e.ledger_mismatch,
+                "improper": e.improper,
+                "actions": e.actions.iter().map(|a| a.iter().map(|(t, x)| format!("{t}:{x:?}")).collect::<Vec<_>>()).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
+    let json = serde_json::json!({
+        "seed": spec.seed(), "trial": spec.trial(), "robots": spec.robots(), "arm": spec.arm().name,
+        "rejected_blocks": r.rejected_blocks, "rejected_by_cause": r.rejected_by_cause,
+        "rejected_control": r.rejected_control,
+        "tolerant": spec.tolerant(),
+        "rounds": r.rounds,
+        "resilience": {
+            "crashes": r.resilience.crashes, "recoveries": r.resilience.recoveries,
+            "skipped_slots": r.resilience.skipped_slots,
+            "retransmitted_seen": r.resilience.retransmitted_seen,
+            "archive_answers": r.resilience.archive_answers,
+            "requests_seen": r.resilience.requests_seen,
+            "robots": {
+                "sent": r.resilience.robots.sent, "received": r.resilience.robots.received,
+                "rejected": r.resilience.robots.rejected, "stale": r.resilience.robots.stale,
+                "future": r.resilience.robots.future, "duplicates": r.resilience.robots.duplicates,
+                "requests": r.resilience.robots.requests, "retransmitted": r.resilience.robots.retransmitted,
+                "skipped": r.resilience.robots.skipped, "improper": r.resilience.robots.improper,
+                "dropped": r.resilience.robots.dropped, "delayed": r.resilience.robots.delayed,
+                "duplicated": r.resilience.robots.duplicated,
+            },
+        },
+        "failures": if spec.tolerant() { soak_failures(spec, r) } else { Vec::new() },
+        "episodes": episodes,
+    });
+    std::fs::write(path, serde_json::to_string_pretty(&json)? + "\n")
+}
+
+pub(super) fn write_hdr_logs(dir: &Path, r: &WorldReport) -> std::io::Result<()> {
+    use hdrhistogram::serialization::V2Serializer;
+    use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
+    std::fs::create_dir_all(dir)?;
+    let mut all: Vec<(String, &Histogram<u64>)> = vec![
+        ("commitment_ns".into(), &r.hist.commitment),
+        ("hop_ns".into(), &r.hist.hop),
+        ("act_step_ns".into(), &r.hist.act_step),
+        ("fusion_ns".into(), &r.hist.fusion),
+    ];
+    for (k, h) in &r.hist.block_size {
+        all.push((format!("block_bytes_{k}"), h));
+    }
+    for (name, h) in all {
+        let mut file = std::fs::File::create(dir.join(format!("{name}.hlog")))?;
+        let mut ser = V2Serializer::new();
+        let mut w = IntervalLogWriterBuilder::new()
+            .add_comment(&format!("fedaif {name}"))
+            .with_start_time(std::time::SystemTime::now())
+            .begin_log_with(&mut file, &mut ser)?;
+        w.write_histogram(h, Duration::ZERO, r.elapsed, Tag::new(&name))
+            .map_err(|e| std::io::Error::other(format!("{e:?}")))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,200 @@
+use proptest::prelude::*;
+
+use super::*;
+use crate::testbed::rocksample::{Action, Obs, RockSample, RsConfig};
+
+type M = Message<RockSample>;
+
+fn cfg() -> RsConfig {
+    RsConfig::new(7, 8, 3)
+}
+
+fn samples() -> Vec<M> {
+    let obs = Obs {
+        reading: Some((4, true)),
+        sampled: None,
+        exited: false,
+        cell: (3, 4),
+    };
+    vec![
+        M::new(
+            1,
+            3,
+            0,
+            Body::Hello(Hello {
+                nonce: 7,
+                fingerprint: 9,
+                pid: 42,
+                reserved: 0,
+            }),
+        ),
+        M::new(
+            2,
+            3,
+            4,
+            Body::Start(Start {
+                rejoin: true,
+                state: (0, 6),
+            }),
+        ),
+        M::new(
+            0,
+            3,
+            5,
+            Body::RoundStart(RoundStart {
+                t: 25,
+                state: (6, 6),
+                order: vec![2, 0, 1],
+            }),
+        ),
+        M::new(
+            2,
+            3,
+            4,
+            Body::Act {
+                t: 17,
+                action: Action::Move(0, -1),
+            },
+        ),
+        M::new(
+            1,
+            3,
+            0,
+            Body::Step(Step {
+                t: 2,
+                reward: -10.0,
+                obs,
+            }),
+        ),
+        M::new(
+            1,
+            3,
+            7,
+            Body::RoundDone(RoundDone {
+                t_recv_ns: 1,
+                t_send_ns: 2,
+                fuse_ns: 3,
+                ..Default::default()
+            }),
+        ),
+        M::new(0, 3, 20, Body::Shutdown { last: true }),
+        M::new(
+            0,
+            3,
+            20,
+            Body::Bye(Report {
+                held: 5,
+                digest: 6,
+                ..Default::default()
+            }),
+        ),
+        M::new(0, 3, 0, Body::Ready),
+        M::new(
+            2,
+            3,
+            3,
+            Body::Manifest(Manifest {
+                replay: false,
+                seen: vec![true, false, true],
+            }),
+        ),
+    ]
+}
+
+#[test]
+fn every_kind_round_trips_and_its_length_is_bounded() {
+    for m in samples() {
+        let b = m.to_bytes();
+        assert!(b.len() <= M::max_len(3), "{m:?}");
+        assert_eq!(M::decode(&cfg(), 3, &b).unwrap(), m);
+    }
+}
+
+#[test]
+fn bad_fields_are_refused_by_cause() {
+    let good = samples()[2].to_bytes();
+    let mut b = good.clone();
+    b[0] = b'X';
+    assert_eq!(M::decode(&cfg(), 3, &b).unwrap_err().cause(), "Magic");
+    let mut b = good.clone();
+    b[6] = 99;
+    assert_eq!(M::decode(&cfg(), 3, &b).unwrap_err().cause(), "Kind");
+    // The same message for a team of another size, or for a robot not on it.
+    assert_eq!(M::decode(&cfg(), 4, &good).unwrap_err().cause(), "Team");
+    let mut b = good.clone();
+    b[8] = 3;
+    assert_eq!(M::decode(&cfg(), 3, &b).unwrap_err().cause(), "Team");
+    // A repeated robot in the order, and a cell off the map.
+    let rs = |order: Vec<u16>, state| M::new(0, 3, 5, Body::RoundStart(RoundStart { t: 25, state, order })).to_bytes();
+    assert_eq!(
+        M::decode(&cfg(), 3, &rs(vec![1, 1], (0, 0))).unwrap_err().cause(),
+        "Order"
+    );
+    assert_eq!(M::decode(&cfg(), 3, &rs(vec![3], (0, 0))).unwrap_err().cause(), "Order");
+    assert_eq!(
+        M::decode(&cfg(), 3, &rs(vec![0], (7, 0))).unwrap_err().cause(),
+        "OutOfRange"
+    );
+    // A sense of a rock that is not on the map.
+    let act = M::new(
+        0,
+        3,
+        0,
+        Body::Act {
+            t: 0,
+            action: Action::Sense(8),
+        },
+    )
+    .to_bytes();
+    assert_eq!(M::decode(&cfg(), 3, &act).unwrap_err().cause(), "OutOfRange");
+    // A truncated message, and a manifest bit past the team.
+    assert_eq!(
+        M::decode(&cfg(), 3, &good[..good.len() - 1]).unwrap_err().cause(),
+        "Length"
+    );
+    let mut man = samples()[9].to_bytes();
+    *man.last_mut().unwrap() |= 0x80;
+    assert_eq!(M::decode(&cfg(), 3, &man).unwrap_err().cause(), "Manifest");
+    // A NaN reward.
+    let mut step = samples()[4].to_bytes();
+    step[HEADER_LEN + 8..HEADER_LEN + 16].copy_from_slice(&f64::NAN.to_le_bytes());
+    assert_eq!(M::decode(&cfg(), 3, &step).unwrap_err().cause(), "NonFinite");
+}
+
+/// Teams larger than 64: orders and manifests are sized by the team.
+#[test]
+fn a_team_of_200_fits() {
+    let c = RsConfig::new(7, 8, 200);
+    let order: Vec<u16> = (0..200).rev().collect();
+    let m = M::new(
+        199,
+        200,
+        1,
+        Body::RoundStart(RoundStart {
+            t: 5,
+            state: (1, 1),
+            order,
+        }),
+    );
+    assert_eq!(M::decode(&c, 200, &m.to_bytes()).unwrap(), m);
+    let seen = (0..200).map(|r| r % 3 == 0).collect();
+    let m = M::new(150, 200, 1, Body::Manifest(Manifest { replay: true, seen }));
+    assert_eq!(M::decode(&c, 200, &m.to_bytes()).unwrap(), m);
+}
+
+proptest! {
+    /// Random bytes, and random mutations of valid messages, never panic; whatever is
+    /// accepted encodes back to the same bytes.
+    #[test]
+    fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..96), pick in 0usize..10, flips in proptest::collection::vec((0usize..96, any::<u8>()), 0..6)) {
+        let _ = M::decode(&cfg(), 3, &bytes);
+        let mut b = samples()[pick].to_bytes();
+        for (k, v) in flips {
+            let n = b.len();
+            b[k % n] = v;
+        }
+        if let Ok(m) = M::decode(&cfg(), 3, &b) {
+            prop_assert_eq!(m.to_bytes(), b);
+        }
+    }
+}

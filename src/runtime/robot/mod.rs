@@ -1,0 +1,238 @@
+//! The robot's side of a team (Algorithm 1 for one robot, over a [`Transport`]): wait
+//! for the anticipated blocks of the robots ordered before it, plan, publish its own
+//! anticipated blocks, act for T steps with the world, publish its realized blocks, and
+//! fuse what it receives. The phases are those of [`Agent`], the same code the
+//! in-process experiment runs.
+//!
+//! Two modes ([`TeamSpec::tolerant`]):
+//! - **strict** (the default): every wait is for everything, and a wait that outlasts
+//!   the phase timeout fails the run, naming what was missing. With the f64 encoding a
+//!   team reproduces the in-process experiment bit for bit.
+//! - **tolerant** (exact fusion only): a robot waits for a predecessor's anticipated
+//!   message at most [`TeamSpec::wait`] and otherwise plans without it (its slot is
+//!   skipped); it folds realized increments into its ledger whenever they arrive, late
+//!   or repeated; and it repairs: the world's manifest after each round says which
+//!   realized messages exist, and the robot asks for the ones it lacks with a request
+//!   block, which any holder answers from its ledger. Proposition 2 keeps every belief
+//!   it plans on proper. A robot restarted after a crash is admitted by the world at a
+//!   round boundary and rebuilds the shared belief the same way.
+//!
+//! Realized increments are folded only at the fusion points of Algorithm 1 (after the
+//! robot's own act phase, while it waits to plan, and at the end of an episode), never
+//! in the middle of an act phase, so that the actions of a round depend only on the
+//! belief the round began with.
+
+mod inbox;
+mod phases;
+mod repair;
+
+pub use inbox::FUTURE_ROUNDS;
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use super::protocol::{Body, Hello, Kind, Message, Report, RobotCounters, id_digest, monotonic_ns};
+use super::transport::{Addressee, Topic, Transport, TransportError};
+use super::{RuntimeError, TeamSpec};
+use crate::family::{ConjugateFamily, SparseVec};
+use crate::round::Agent;
+use crate::testbed::Testbed;
+use crate::wire::{self, BlockKind, BlockMeta};
+use inbox::Inbox;
+
+/// The entries of a block to publish.
+pub(super) enum Entries<'a> {
+    /// A sparse vector in natural-parameter or resource coordinates.
+    Sparse(&'a SparseVec),
+    /// (index, value) pairs as two slices (a plan's entries, a request's).
+    Pairs(&'a [u16], &'a [f64]),
+}
+
+/// Encode a block straight into the transport's loaned buffer (no intermediate copy of
+/// the entries) and publish it, waking only `to` when given (see
+/// [`Transport::publish_to`]). A block the encoder refuses is never sent.
+pub(super) fn publish_block(
+    t: &mut dyn Transport,
+    to: Option<&[Addressee]>,
+    meta: &BlockMeta,
+    entries: Entries<'_>,
+    counters: &mut RobotCounters,
+) -> Result<(), RuntimeError> {
+    let count = match &entries {
+        Entries::Sparse(s) => s.nnz(),
+        Entries::Pairs(i, _) => i.len(),
+    };
+    let len = wire::block_len(count, meta.encoding);
+    let mut fill = |buf: &mut [u8]| {
+        match &entries {
+            Entries::Sparse(s) => wire::encode_into(buf, meta, s),
+            Entries::Pairs(i, v) => wire::encode_entries_into(buf, meta, i, v),
+        }
+        .map(|_| ())
+        .map_err(|e| TransportError::Encode(format!("a {} block: {e}", meta.kind.name())))
+    };
+    match to {
+        Some(to) => t.publish_to(Topic::Blocks, to, len, &mut fill)?,
+        None => t.publish(Topic::Blocks, len, &mut fill)?,
+    }
+    counters.sent += 1;
+    Ok(())
+}
+
+/// Send a control message to the world.
+pub(super) fn send_ctl<T: Testbed>(t: &mut dyn Transport, c: &Message<T>) -> Result<(), TransportError> {
+    let bytes = c.to_bytes();
+    t.publish(Topic::Actions, bytes.len(), &mut |buf| {
+        buf.copy_from_slice(&bytes);
+        Ok(())
+    })
+}
+
+/// One robot process's state across episodes.
+pub(super) struct Robot<'s, T: Testbed> {
+    spec: &'s TeamSpec<T>,
+    id: usize,
+    inbox: Inbox<T>,
+    agent: Agent<T>,
+    /// Exact fusion: increments go through the ledger one by one (and can be repaired).
+    exact: bool,
+    /// Realized messages the world's manifests announced: round → (robots, when heard).
+    expected: BTreeMap<u32, (Vec<bool>, Instant)>,
+    /// Realized resource changes held, by (global round, sender), for rho and for answers.
+    resources: BTreeMap<(u32, u16), SparseVec>,
+    last_request: Option<Instant>,
+}
+
+impl<T: Testbed> Robot<'_, T> {
+    fn meta(&self, kind: BlockKind, sender: u16, round: u32) -> BlockMeta {
+        BlockMeta {
+            family: self.agent.member.family().kind(),
+            kind,
+            encoding: self.spec.encoding(),
+            sender,
+            round,
+            dim: self.inbox.schema.dim_for(kind),
+        }
+    }
+
+    /// Start episode `e` at global round `round`.
+    fn begin_episode(&mut self, e: u64, round: u32) {
+        let s = self.spec;
+        self.agent = Agent::new(s.config(), s.seed(), s.trial() + e, self.id, s.arm(), None);
+        self.inbox.first_round = s.global_round(e, 0);
+        self.inbox.current_round = round;
+        self.inbox.anticipated.clear();
+        self.inbox.realized.clear();
+        self.expected.clear();
+        self.resources.clear();
+        self.last_request = None;
+    }
+
+    /// Handshake: say Hello until the world answers Start, then Ready. A Start with
+    /// `rejoin` admits a robot mid-run (restarted, or back after losing touch) at its
+    /// round; it starts that episode with the prior and repairs.
+    fn join(&mut self, t: &mut dyn Transport, rejoin: bool) -> Result<(), RuntimeError> {
+        let (id, team) = (self.id as u16, self.spec.team());
+        self.inbox.joined = false;
+        let started = Instant::now();
+        // Tells this admission from an earlier one of the same robot (a restart).
+        let nonce = monotonic_ns() ^ u64::from(std::process::id()) << 48;
+        let hello = Message::<T>::new(
+            id,
+            team,
+            0,
+            Body::Hello(Hello {
+                nonce,
+                fingerprint: self.spec.fingerprint(),
+                pid: std::process::id(),
+                reserved: 0,
+            }),
+        );
+        let (round, start_rejoin) = loop {
+            send_ctl(t, &hello)?;
+            let inbox = &mut self.inbox;
+            t.poll(Duration::from_millis(20), &mut |tp, b| inbox.take(tp, b))?;
+            if let Some(k) = self.inbox.control.iter().position(|c| c.kind() == Kind::Start) {
+                let s = self.inbox.control.remove(k).expect("found");
+                // Keep the manifests a rejoining robot is sent right after its Start.
+                self.inbox.control.retain(|c| c.kind() == Kind::Manifest);
+                let Body::Start(start) = s.body else {
+                    unreachable!("kind checked")
+                };
+                break (s.round, start.rejoin);
+            }
+            if started.elapsed() > self.spec.startup_timeout() {
+                return Err(RuntimeError::Timeout(format!("robot {id}: no Start from the world")));
+            }
+        };
+        let episode = self.spec.episode_of(round);
+        if (start_rejoin || rejoin) && (!self.spec.tolerant() || episode >= self.spec.episodes()) {
+            return Err(RuntimeError::Protocol(format!(
+                "robot {id}: admitted mid-run at round {round} outside a tolerant run of {} episodes",
+                self.spec.episodes()
+            )));
+        }
+        if episode >= self.spec.episodes() {
+            return Err(RuntimeError::Protocol(format!(
+                "robot {id}: a Start for round {round}, past the run's last episode"
+            )));
+        }
+        self.begin_episode(episode, round);
+        self.inbox.joined = true;
+        send_ctl(t, &Message::<T>::new(id, team, round, Body::Ready))?;
+        Ok(())
+    }
+
+    /// The robot's report (counters, with the transport's fault injector's taken in now).
+    fn report(&mut self, t: &dyn Transport) -> Report {
+        let f = t.fault_stats();
+        let c = &mut self.inbox.counters;
+        (c.dropped, c.delayed, c.duplicated) = (f.dropped, f.delayed, f.duplicated);
+        let first = self.inbox.first_round;
+        let ledger = self.agent.member.ledger();
+        let digest = id_digest(ledger.ids().map(|i| (i.round + first, i.sender)));
+        Report {
+            counters: self.inbox.counters,
+            held: ledger.len() as u64,
+            digest,
+        }
+    }
+}
+
+/// Run robot `id` of the team described by `spec` until the world shuts the team down.
+pub fn run_robot<T: Testbed>(
+    t: &mut dyn Transport,
+    spec: &TeamSpec<T>,
+    id: usize,
+) -> Result<RobotCounters, RuntimeError> {
+    if id >= spec.robots() {
+        return Err(RuntimeError::Unsupported(format!(
+            "robot {id} on a team of {}",
+            spec.robots()
+        )));
+    }
+    let mut me = Robot {
+        spec,
+        id,
+        inbox: Inbox::new(spec.config(), id as u16, spec.team()),
+        agent: Agent::new(spec.config(), spec.seed(), spec.trial(), id, spec.arm(), None),
+        exact: spec.arm().fusion == Some(crate::fusion::FusionRule::Exact),
+        expected: BTreeMap::new(),
+        resources: BTreeMap::new(),
+        last_request: None,
+    };
+    // A tolerant robot that loses touch with the world (a phase times out, e.g. because
+    // the world presumed it dead) says Hello again and is admitted like a restarted one.
+    let mut rejoin = false;
+    loop {
+        me.join(t, rejoin)?;
+        match me.play(t) {
+            Ok(()) => return Ok(me.inbox.counters),
+            Err(RuntimeError::Timeout(what)) if spec.tolerant() => {
+                tracing::warn!("{what}; saying Hello to the world again");
+                rejoin = true;
+            }
+            Err(e) => return Err(e),
+        }
+    }
+}

@@ -1,0 +1,308 @@
+//! The phases of a robot's round (Algorithm 1 for one robot): plan after the
+//! predecessors' anticipated messages, act with the world, publish the realized message,
+//! fuse; and the end of an episode.
+
+use super::super::RuntimeError;
+use super::super::protocol::{Body, Kind, Message, RoundDone, RoundStart, monotonic_ns};
+use super::super::transport::{Addressee, Transport};
+use super::{Entries, Robot, publish_block, send_ctl};
+use crate::family::SparseVec;
+use crate::plan::{AnticipatedMessage, EpistemicMode, PlanCodec};
+use crate::round::Realized;
+use crate::round::member::PlanOf;
+use crate::testbed::Testbed;
+use crate::wire::BlockKind;
+
+impl<T: Testbed> Robot<'_, T> {
+    /// The rounds and episodes, from the robot's admission until the world's last Shutdown.
+    pub(super) fn play(&mut self, t: &mut dyn Transport) -> Result<(), RuntimeError> {
+        loop {
+            let msg = self.next_control(t, &|c| matches!(c.kind(), Kind::RoundStart | Kind::Shutdown), &|| {
+                "no round start or shutdown from the world".into()
+            })?;
+            match msg.body {
+                Body::Shutdown { last } => {
+                    self.end_episode(t, msg.round)?;
+                    if last {
+                        return Ok(());
+                    }
+                    let e = self.spec.episode_of(self.inbox.first_round) + 1;
+                    if e >= self.spec.episodes() {
+                        return Err(RuntimeError::Protocol(format!(
+                            "robot {}: the world went on past the run's {} episodes",
+                            self.id,
+                            self.spec.episodes()
+                        )));
+                    }
+                    self.begin_episode(e, msg.round);
+                }
+                Body::RoundStart(rs) => self.round(t, msg.round, rs)?,
+                _ => unreachable!("filtered by kind"),
+            }
+        }
+    }
+
+    /// End of an episode: finish the repair, report the belief. (Within half a phase,
+    /// so that the report reaches a world that waits a phase.)
+    fn end_episode(&mut self, t: &mut dyn Transport, round: u32) -> Result<(), RuntimeError> {
+        self.wait(
+            t,
+            self.spec.phase_timeout() / 2,
+            true,
+            &|| "repair at the end of the episode".into(),
+            &|r| r.missing(usize::MAX, false).is_empty(),
+        )?;
+        let snap = SparseVec::from_dense(self.agent.member.eta());
+        let meta = self.meta(BlockKind::Snapshot, self.id as u16, round);
+        publish_block(t, None, &meta, Entries::Sparse(&snap), &mut self.inbox.counters)?;
+        let bye = Body::Bye(self.report(t));
+        send_ctl(t, &Message::<T>::new(self.id as u16, self.spec.team(), round, bye))?;
+        Ok(())
+    }
+
+    /// One round: plan and act if the robot is in the order, then fuse.
+    fn round(&mut self, t: &mut dyn Transport, round: u32, rs: RoundStart<T::State>) -> Result<(), RuntimeError> {
+        let period = T::timing(self.spec.config()).period;
+        let local = rs.t / period;
+        if rs.t % period != 0 || round < self.inbox.current_round || self.local(round) != Some(local) {
+            return Err(RuntimeError::Protocol(format!(
+                "robot {}: a round start that does not fit this team (step {}, round {round})",
+                self.id, rs.t
+            )));
+        }
+        self.inbox.current_round = round;
+        self.inbox.anticipated.retain(|k, _| k.0 >= round);
+        let mut done = RoundDone::default();
+        if rs.order.contains(&(self.id as u16)) {
+            self.plan_phase(t, round, local, &rs, &mut done)?;
+            self.act_phase(t, round, rs.t)?;
+            self.publish_realized(t, round)?;
+        }
+        let fuse_start = monotonic_ns();
+        self.fuse_phase(t, round, local, &rs.order)?;
+        done.fuse_ns = monotonic_ns() - fuse_start;
+        done.report = self.report(t);
+        send_ctl(
+            t,
+            &Message::<T>::new(self.id as u16, self.spec.team(), round, Body::RoundDone(done)),
+        )?;
+        Ok(())
+    }
+
+    /// Plan on every realized message announced so far (tolerant: wait a little for the
+    /// ones still missing, asking for them), then after the predecessors' anticipated
+    /// messages, and publish this robot's.
+    fn plan_phase(
+        &mut self,
+        t: &mut dyn Transport,
+        round: u32,
+        local: u32,
+        rs: &RoundStart<T::State>,
+        done: &mut RoundDone,
+    ) -> Result<(), RuntimeError> {
+        let spec = self.spec;
+        let patience = if spec.tolerant() {
+            spec.wait()
+        } else {
+            spec.phase_timeout()
+        };
+        self.wait(t, patience, true, &|| "realized messages".into(), &|r| {
+            r.missing(1, false).is_empty()
+        })?;
+        self.agent.begin_round(local, &rs.state);
+        let id = self.id as u16;
+        let coordinated = self.agent.member.coordinated();
+        let before: Vec<u16> = if coordinated {
+            rs.order.iter().take_while(|&&r| r != id).copied().collect()
+        } else {
+            Vec::new()
+        };
+        // Predecessors one at a time, each with its own bounded wait (tolerant), so a
+        // skipped slot does not eat into the wait for the next one.
+        for &s in &before {
+            let arrived = self.wait(
+                t,
+                patience,
+                false,
+                &|| format!("the anticipated message of robot {s} in round {round}"),
+                &|r| r.inbox.anticipated.get(&(round, s)).is_some_and(|p| p.complete()),
+            )?;
+            if !arrived {
+                self.inbox.counters.skipped += 1;
+            }
+        }
+        done.t_recv_ns = monotonic_ns();
+        let mut received: Vec<AnticipatedMessage<PlanOf<T>>> = Vec::with_capacity(before.len());
+        for &s in &before {
+            let Some(mut m) = self.received(round, s) else { continue };
+            // The exact sum enumerates the received plans pooled: a message that would
+            // take it past the limits is used without its epistemic part.
+            let mut pooled: Vec<_> = received.iter().filter_map(|r| r.epistemic.as_ref()).collect();
+            if let Some(e) = &m.epistemic {
+                pooled.push(e);
+                if !self.agent.member.family().within_limits(&pooled, &Default::default()) {
+                    self.inbox.counters.rejected += 1;
+                    m.epistemic = None;
+                }
+            }
+            received.push(m);
+        }
+        self.check_proper();
+        let c = self.agent.plan(&received);
+        if coordinated {
+            // Only the next robot in the order acts on the anticipated message now (the
+            // later ones find it when their own predecessor wakes them): the first piece
+            // wakes no one, the second wakes the successor.
+            let next: Vec<Addressee> = rs
+                .order
+                .iter()
+                .skip_while(|&&r| r != id)
+                .nth(1)
+                .map(|&r| Addressee::Robot(usize::from(r)))
+                .into_iter()
+                .collect();
+            let (mut idx, mut val) = (Vec::new(), Vec::new());
+            let kind = match &c.message.epistemic {
+                Some(e) => self.agent.member.family().encode_epistemic(e, &mut idx, &mut val),
+                None => BlockKind::Anticipated,
+            };
+            let meta = self.meta(kind, id, round);
+            publish_block(
+                t,
+                Some(&[]),
+                &meta,
+                Entries::Pairs(&idx, &val),
+                &mut self.inbox.counters,
+            )?;
+            let empty = SparseVec::new();
+            let res = c.message.resource.as_ref().unwrap_or(&empty);
+            done.t_send_ns = monotonic_ns();
+            let meta = self.meta(BlockKind::ResourceChange, id, round);
+            publish_block(t, Some(&next), &meta, Entries::Sparse(res), &mut self.inbox.counters)?;
+        }
+        Ok(())
+    }
+
+    /// The anticipated message of predecessor `s`, from whatever part of it arrived
+    /// (tolerant mode plans with that), with a plan that fails the codec's checks or
+    /// bounds dropped and counted.
+    fn received(&mut self, round: u32, s: u16) -> Option<AnticipatedMessage<PlanOf<T>>> {
+        let p = self.inbox.anticipated.remove(&(round, s))?;
+        let pc = self.agent.member.plan_config()?;
+        let family = self.agent.member.family();
+        let epistemic = match p.epistemic {
+            Some((kind, entries)) => match family.decode_epistemic(kind, &entries, &Default::default()) {
+                Ok(e) => Some(e),
+                Err(_) => {
+                    self.inbox.counters.rejected += 1;
+                    None
+                }
+            },
+            None => None,
+        };
+        Some(AnticipatedMessage {
+            sender: s,
+            round,
+            epistemic: epistemic.filter(|_| pc.epistemic != EpistemicMode::Off),
+            resource: p.resource.filter(|_| pc.pragmatic),
+        })
+    }
+
+    /// Act for the round's steps with the world.
+    fn act_phase(&mut self, t: &mut dyn Transport, round: u32, t0: u32) -> Result<(), RuntimeError> {
+        let timing = T::timing(self.spec.config());
+        let (id, team) = (self.id as u16, self.spec.team());
+        for tt in t0..(t0 + timing.period).min(timing.horizon) {
+            if self.agent.finished() {
+                break;
+            }
+            let action = self.agent.act(tt);
+            send_ctl(t, &Message::<T>::new(id, team, round, Body::Act { t: tt, action }))?;
+            let step = self.next_control(
+                t,
+                &|c| c.round == round && matches!(&c.body, Body::Step(s) if s.t == tt),
+                &|| format!("the world's answer to step {tt}"),
+            )?;
+            let Body::Step(s) = step.body else {
+                unreachable!("filtered by kind")
+            };
+            self.agent.observe(&s.obs);
+        }
+        Ok(())
+    }
+
+    /// Publish the realized increment and resource change, as the teammates decode
+    /// them (f32 rounds), so that every robot holds the same bits.
+    fn publish_realized(&mut self, t: &mut dyn Transport, round: u32) -> Result<(), RuntimeError> {
+        let r = self.agent.member.realized().as_sent(self.spec.encoding());
+        let id = self.id as u16;
+        let meta = self.meta(BlockKind::Realized, id, round);
+        publish_block(t, None, &meta, Entries::Sparse(&r.increment), &mut self.inbox.counters)?;
+        let meta = self.meta(BlockKind::ResourceRealized, id, round);
+        publish_block(t, None, &meta, Entries::Sparse(&r.resource), &mut self.inbox.counters)?;
+        if self.exact {
+            // The robot's own message goes through the inbox like a teammate's.
+            let own = self.inbox.realized.entry((round, id)).or_default();
+            own.epistemic = Some((
+                BlockKind::Realized,
+                r.increment.iter().map(|(k, v)| (k as u32, v)).collect(),
+            ));
+            own.resource = Some(r.resource);
+        }
+        Ok(())
+    }
+
+    /// Fuse the realized messages of every active robot.
+    fn fuse_phase(&mut self, t: &mut dyn Transport, round: u32, local: u32, order: &[u16]) -> Result<(), RuntimeError> {
+        let id = self.id as u16;
+        let others: Vec<u16> = order.iter().copied().filter(|&r| r != id).collect();
+        let phase = self.spec.phase_timeout();
+        if self.exact {
+            self.absorb();
+            if !self.spec.tolerant() {
+                self.wait(
+                    t,
+                    phase,
+                    true,
+                    &|| format!("realized increments of {others:?} in round {round}"),
+                    &|r| others.iter().all(|s| r.holds(*s, round)),
+                )?;
+            }
+            return Ok(());
+        }
+        // Naive and covariance-intersection fusion take a round's messages together.
+        self.wait(
+            t,
+            phase,
+            false,
+            &|| format!("realized increments of {others:?} in round {round}"),
+            &|r| {
+                others
+                    .iter()
+                    .all(|s| r.inbox.realized.get(&(round, *s)).is_some_and(|p| p.complete()))
+            },
+        )?;
+        let mut msgs: Vec<(usize, Realized)> = others
+            .iter()
+            .map(|s| {
+                let p = self.inbox.realized.remove(&(round, *s)).expect("waited for");
+                let (_, entries) = p.epistemic.expect("waited for");
+                let resource = p.resource.expect("waited for");
+                (
+                    usize::from(*s),
+                    Realized {
+                        increment: SparseVec::from_pairs(entries),
+                        resource,
+                    },
+                )
+            })
+            .collect();
+        if order.contains(&id) {
+            msgs.push((self.id, self.agent.member.realized().as_sent(self.spec.encoding())));
+        }
+        let refs: Vec<(usize, &Realized)> = msgs.iter().map(|(s, m)| (*s, m)).collect();
+        self.inbox.counters.rejected += self.agent.member.fuse(local, &refs) as u64;
+        self.inbox.realized.retain(|k, _| k.0 > round);
+        Ok(())
+    }
+}

@@ -1,0 +1,330 @@
+//! The world process's side of the round loop: [`Parties`] over messages. It tells each
+//! robot its round start, collects the step's actions, answers with outcomes, collects
+//! the round's end, announces the manifest; it admits restarted robots at round
+//! boundaries and presumes silent ones dead (tolerant mode).
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use super::super::protocol::{Body, Kind, Manifest, Message, RobotCounters, RoundStart, Start, Step, monotonic_ns};
+use super::super::transport::{Addressee, Topic, Transport};
+use super::super::{RuntimeError, TeamSpec};
+use super::report::Resilience;
+use super::watch::Watch;
+use crate::round::{Parties, Referee, RoundInfo};
+use crate::testbed::{Outcome, Testbed, TestbedWorld};
+use crate::wire::BlockKind;
+
+/// One robot as the world knows it.
+#[derive(Debug, Clone, Default)]
+pub(super) struct Member {
+    pub alive: bool,
+    /// The nonce of the process the world admitted (from its Hello).
+    pub nonce: u64,
+    /// Restarted and waiting to be admitted at the next round start.
+    pub pending: Option<u64>,
+    /// The process id of the admitted process and of the one waiting.
+    pub pid: u32,
+    pub pending_pid: u32,
+    /// Counters last reported by the current process, and the sum over earlier ones.
+    pub current: RobotCounters,
+    pub earlier: RobotCounters,
+}
+
+pub(super) struct Server<'s, T: Testbed> {
+    pub spec: &'s TeamSpec<T>,
+    pub w: Watch<T>,
+    pub members: Vec<Member>,
+    /// Per requester and (sender, round): how often it has asked; the world answers
+    /// from its archive from the second time on (the peers had their chance).
+    pub asked: BTreeMap<(u16, u16, u32), u32>,
+    /// Manifests of the episode so far: round → robots seen.
+    pub manifests: BTreeMap<u32, Vec<bool>>,
+    pub res: Resilience,
+    pub running: bool,
+    /// The current episode.
+    pub episode: u64,
+}
+
+pub(super) fn other_settings(r: u16) -> RuntimeError {
+    RuntimeError::Protocol(format!(
+        "robot {r} runs a different team specification (testbed, map, team size, seed, trial, episodes, arm, encoding, prior or fault tolerance); start every process with the same settings"
+    ))
+}
+
+impl<T: Testbed> Server<'_, T> {
+    /// Send a control message to its addressee alone.
+    pub fn send(&self, t: &mut dyn Transport, c: &Message<T>) -> Result<(), RuntimeError> {
+        let bytes = c.to_bytes();
+        t.publish_to(
+            Topic::Control,
+            &[Addressee::Robot(usize::from(c.robot))],
+            bytes.len(),
+            &mut |b| {
+                b.copy_from_slice(&bytes);
+                Ok(())
+            },
+        )?;
+        Ok(())
+    }
+
+    pub fn team(&self) -> u16 {
+        self.spec.team()
+    }
+
+    pub fn alive(&self) -> Vec<u16> {
+        (0..self.team())
+            .filter(|&r| self.members[usize::from(r)].alive)
+            .collect()
+    }
+
+    fn presume_dead(&mut self, r: u16) {
+        let m = &mut self.members[usize::from(r)];
+        if m.alive {
+            m.alive = false;
+            self.res.crashes += 1;
+        }
+    }
+
+    /// Poll, then handle Hellos of restarted robots and answer repeated requests.
+    pub fn pump(&mut self, t: &mut dyn Transport, timeout: Duration) -> Result<(), RuntimeError> {
+        let w = &mut self.w;
+        t.poll(timeout, &mut |tp, b| w.take(tp, b))?;
+        if !self.running {
+            return Ok(());
+        }
+        for r in 0..self.team() {
+            while let Some(msg) = self.w.pop(Kind::Hello, r, None, &|_| true) {
+                let Body::Hello(hello) = msg.body else {
+                    unreachable!("kind checked")
+                };
+                if hello.fingerprint != self.spec.fingerprint() {
+                    return Err(other_settings(r));
+                }
+                let m = &self.members[usize::from(r)];
+                if hello.nonce == m.nonce || m.pending == Some(hello.nonce) {
+                    continue; // the admitted (or already queued) process saying Hello again
+                }
+                if !self.spec.tolerant() {
+                    return Err(RuntimeError::Protocol(format!(
+                        "robot {r} restarted mid-run; only a tolerant team (--tolerate-faults) admits it again"
+                    )));
+                }
+                self.presume_dead(r);
+                let m = &mut self.members[usize::from(r)];
+                (m.pending, m.pending_pid) = (Some(hello.nonce), hello.pid);
+            }
+        }
+        let requests = std::mem::take(&mut self.w.requests);
+        for (q, wanted) in requests {
+            for (s, round) in wanted {
+                let n = self.asked.entry((q, s, round)).or_default();
+                *n = n.saturating_add(1);
+                if *n < 2 {
+                    continue;
+                }
+                for kind in [BlockKind::Realized, BlockKind::ResourceRealized] {
+                    if let Some(bytes) = self.w.archive.get(&(round, s, kind.code())) {
+                        t.publish(Topic::Blocks, bytes.len(), &mut |b| {
+                            b.copy_from_slice(bytes);
+                            Ok(())
+                        })?;
+                        self.res.archive_answers += 1;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Wait for one message of `kind` for `round` from each robot of `from` still alive
+    /// that `also` accepts. In strict mode a silent robot fails the run; in tolerant
+    /// mode it is presumed dead.
+    pub fn collect(
+        &mut self,
+        t: &mut dyn Transport,
+        what: &dyn Fn() -> String,
+        from: &[u16],
+        kind: Kind,
+        round: u32,
+        also: &dyn Fn(&Message<T>) -> bool,
+    ) -> Result<BTreeMap<u16, Message<T>>, RuntimeError> {
+        let deadline = Instant::now() + self.spec.phase_timeout();
+        let mut got: BTreeMap<u16, Message<T>> = BTreeMap::new();
+        loop {
+            for &r in from {
+                if !got.contains_key(&r)
+                    && self.members[usize::from(r)].alive
+                    && let Some(c) = self.w.pop(kind, r, Some(round), also)
+                {
+                    got.insert(r, c);
+                }
+            }
+            let waiting: Vec<u16> = from
+                .iter()
+                .copied()
+                .filter(|r| !got.contains_key(r) && self.members[usize::from(*r)].alive)
+                .collect();
+            if waiting.is_empty() {
+                // Messages from robots that died meanwhile are not used.
+                got.retain(|r, _| self.members[usize::from(*r)].alive);
+                return Ok(got);
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                if !self.spec.tolerant() {
+                    return Err(RuntimeError::RobotSilent {
+                        robots: waiting,
+                        what: what(),
+                        after: self.spec.phase_timeout(),
+                    });
+                }
+                for r in waiting {
+                    self.presume_dead(r);
+                }
+                continue;
+            }
+            self.pump(t, left.min(Duration::from_millis(20)))?;
+        }
+    }
+
+    /// Admit the restarted robots waiting to rejoin, at global round `round`: Start with
+    /// their state, the manifests of the episode so far, then wait for Ready.
+    pub fn admit(&mut self, t: &mut dyn Transport, round: u32, world: &T::World) -> Result<(), RuntimeError> {
+        let team = self.team();
+        for r in 0..team {
+            let Some(nonce) = self.members[usize::from(r)].pending else {
+                continue;
+            };
+            let state = world.state(usize::from(r));
+            self.send(
+                t,
+                &Message::new(r, team, round, Body::Start(Start { rejoin: true, state })),
+            )?;
+            for (&mr, seen) in &self.manifests {
+                let body = Body::Manifest(Manifest {
+                    replay: true,
+                    seen: seen.clone(),
+                });
+                self.send(t, &Message::new(r, team, mr, body))?;
+            }
+            // Half a phase: the robots already admitted are waiting for the round start.
+            let deadline = Instant::now() + self.spec.phase_timeout() / 2;
+            let ready = loop {
+                if self.w.pop(Kind::Ready, r, Some(round), &|_| true).is_some() {
+                    break true;
+                }
+                if Instant::now() >= deadline || self.members[usize::from(r)].pending != Some(nonce) {
+                    break false;
+                }
+                self.pump(t, Duration::from_millis(20))?;
+            };
+            let m = &mut self.members[usize::from(r)];
+            if ready && m.pending == Some(nonce) {
+                // A new process starts its counters from zero; one that only lost touch
+                // goes on counting.
+                if m.pending_pid != m.pid {
+                    let last = std::mem::take(&mut m.current);
+                    m.earlier.add(&last);
+                }
+                (m.alive, m.nonce, m.pid, m.pending) = (true, nonce, m.pending_pid, None);
+                self.res.recoveries += 1;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The world's round loop over messages: a [`Server`] and the transport, with the
+/// round's timestamps for the latency histograms.
+pub(super) struct Remote<'a, 's, T: Testbed> {
+    pub sv: &'a mut Server<'s, T>,
+    pub t: &'a mut dyn Transport,
+    pub round_start: u64,
+    pub step_start: Option<Instant>,
+}
+
+impl<T: Testbed> Remote<'_, '_, T> {
+    fn global(&self, local: u32) -> u32 {
+        self.sv.spec.global_round(self.sv.episode, local)
+    }
+}
+
+impl<T: Testbed> Parties<T> for Remote<'_, '_, T> {
+    type Error = RuntimeError;
+
+    fn alive(&self, robot: usize) -> bool {
+        self.sv.members[robot].alive
+    }
+
+    fn prepare(&mut self, referee: &Referee<T>) -> Result<(), RuntimeError> {
+        if referee.next_round() >= self.sv.spec.rounds() {
+            return Ok(());
+        }
+        let round = self.global(referee.next_round());
+        self.sv.w.current_round = round;
+        self.sv.admit(self.t, round, referee.world())
+    }
+
+    /// One round start per live robot, carrying its state (finished robots still fuse).
+    fn start(&mut self, referee: &Referee<T>, info: &RoundInfo) -> Result<(), RuntimeError> {
+        let sv = &mut *self.sv;
+        let world = referee.world();
+        let n = sv.members.len();
+        sv.res.skipped_slots += (0..n).filter(|&i| world.is_active(i) && !sv.members[i].alive).count() as u64;
+        self.round_start = monotonic_ns();
+        let round = sv.spec.global_round(sv.episode, info.round);
+        let order: Vec<u16> = info.order.iter().map(|&r| r as u16).collect();
+        for i in sv.alive() {
+            let body = Body::RoundStart(RoundStart {
+                t: info.t0,
+                state: world.state(usize::from(i)),
+                order: order.clone(),
+            });
+            sv.send(self.t, &Message::new(i, sv.team(), round, body))?;
+        }
+        Ok(())
+    }
+
+    fn act(&mut self, t: u32, acting: &[usize]) -> Result<Vec<(usize, T::Action)>, RuntimeError> {
+        let round = self.global(t / T::timing(self.sv.spec.config()).period);
+        let from: Vec<u16> = acting.iter().map(|&i| i as u16).collect();
+        let got = self.sv.collect(
+            self.t,
+            &|| format!("action for step {t}"),
+            &from,
+            Kind::Act,
+            round,
+            &|c| matches!(c.body, Body::Act { t: x, .. } if x == t),
+        )?;
+        self.step_start = Some(Instant::now());
+        Ok(got
+            .into_iter()
+            .map(|(r, msg)| match msg.body {
+                Body::Act { action, .. } => (usize::from(r), action),
+                _ => unreachable!("filtered by kind"),
+            })
+            .collect())
+    }
+
+    fn observe(&mut self, t: u32, outcomes: &[(usize, Outcome<T::Obs>)]) -> Result<(), RuntimeError> {
+        let round = self.global(t / T::timing(self.sv.spec.config()).period);
+        for (i, out) in outcomes {
+            let body = Body::Step(Step {
+                t,
+                reward: out.reward,
+                obs: out.obs.clone(),
+            });
+            self.sv
+                .send(self.t, &Message::new(*i as u16, self.sv.team(), round, body))?;
+        }
+        if let Some(s) = self.step_start.take() {
+            self.sv.w.hist.act_step.saturating_record(s.elapsed().as_nanos() as u64);
+        }
+        Ok(())
+    }
+
+    fn end_round(&mut self, _referee: &Referee<T>, info: &RoundInfo) -> Result<(), RuntimeError> {
+        super::end_round(self, info)
+    }
+}
