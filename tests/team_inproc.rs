@@ -3,7 +3,6 @@
 
 use std::time::Duration;
 
-use fedaif::experiment::Arm;
 use fedaif::experiment::rocksample::run_trial_traced;
 use fedaif::runtime::faults::{FaultConfig, Faulty};
 use fedaif::runtime::{InProc, TeamSpec, Topic, run_robot, run_world};

@@ -254,7 +254,9 @@ fn a_dead_robot_is_reported_and_the_next_run_cleans_up_after_sigkill() {
 fn bad_arguments_are_refused_with_a_message() {
     for (args, needle) in [
         (vec!["team", "--robots", "0"], "--robots"),
-        (vec!["team", "--robots", "65"], "--robots"),
+        (vec!["team", "--robots", "257"], "--robots"),
+        (vec!["team", "--testbed", "nosuch"], "rocksample"),
+        (vec!["team", "--episodes", "300000000"], "episodes"),
         (vec!["team", "--arm", "Local"], "Local"),
         (vec!["team", "--map", "7x"], "--map"),
         (vec!["robot", "--run", "x", "--id", "7", "--robots", "3"], "--id 7"),

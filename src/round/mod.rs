@@ -2,7 +2,7 @@
 //!
 //! - [`Member`] is a robot's generic state: its copy of the shared natural parameter,
 //!   the ledger, the resources, the fusion rule and planner settings, and its own
-//!   increments of the current round. With the testbed's [`RobotModel`] it forms an
+//!   increments of the current round. With the testbed's [`crate::testbed::RobotModel`] it forms an
 //!   [`Agent`], whose phases (begin a round, plan, act, observe, realized message, fold
 //!   or fuse) are what every robot runs, in-process or in its own process.
 //! - [`Referee`] is the world's side: the active set, the commitment order, the steps of

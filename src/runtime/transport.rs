@@ -12,9 +12,9 @@ use thiserror::Error;
 /// A team's message streams.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Topic {
-    /// World → robots: [`super::protocol::Control`] messages.
+    /// World → robots: [`super::protocol::Message`] messages.
     Control,
-    /// Robots → world: [`super::protocol::Control`] messages.
+    /// Robots → world: [`super::protocol::Message`] messages.
     Actions,
     /// Robots → robots (and the world, which counts them): [`crate::wire`] blocks.
     Blocks,

@@ -4,6 +4,7 @@ use std::process::{Child, ExitStatus};
 use std::time::{Duration, Instant};
 
 /// Wait for `child` up to `limit`; kill it (and fail) if it takes longer.
+#[allow(dead_code)]
 pub fn wait_with_deadline(child: &mut Child, limit: Duration, what: &str) -> ExitStatus {
     let deadline = Instant::now() + limit;
     loop {

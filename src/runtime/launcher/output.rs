@@ -161,7 +161,7 @@ pub(super) fn write_json<T: Testbed>(path: &Path, spec: &TeamSpec<T>, r: &WorldR
                 "published": e.published,
                 "ledger_mismatch": e.ledger_mismatch,
                 "improper": e.improper,
-                "actions": e.actions.iter().map(|a| a.iter().map(|(t, x)| format!("{t}:{x:?}")).collect::<Vec<_>>()).collect::<Vec<_>>(),
+                "actions": e.actions.iter().map(|a| a.iter().map(|(t, x)| format!("{t}:{x}")).collect::<Vec<_>>()).collect::<Vec<_>>(),
             })
         })
         .collect();

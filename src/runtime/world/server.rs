@@ -48,7 +48,7 @@ pub(super) struct Server<'s, T: Testbed> {
 
 pub(super) fn other_settings(r: u16) -> RuntimeError {
     RuntimeError::Protocol(format!(
-        "robot {r} runs a different team specification (testbed, map, team size, seed, trial, episodes, arm, encoding, prior or fault tolerance); start every process with the same settings"
+        "robot {r} runs a different team configuration (its team specification, a hash of testbed, map, team size, seed, trial, episodes, arm, encoding, prior, timeouts and fault tolerance, differs); start every process with the same settings"
     ))
 }
 

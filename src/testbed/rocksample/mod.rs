@@ -425,10 +425,23 @@ impl Testbed for RockSample {
     }
 
     fn configure(args: &TestbedArgs) -> Result<RsConfig, ConfigError> {
+        if args.robots == 0 || args.robots > crate::runtime::MAX_TEAM {
+            return Err(ConfigError(format!(
+                "--robots {}: a team has 1 to {} robots",
+                args.robots,
+                crate::runtime::MAX_TEAM
+            )));
+        }
+        if !args.prior_logodds.is_finite() || args.prior_logodds.abs() > 700.0 {
+            return Err(ConfigError(format!(
+                "--prior-logodds {}: must be a finite number in [-700, 700]",
+                args.prior_logodds
+            )));
+        }
         let (size, rocks) = parse_map(&args.map)?;
         let mut cfg = RsConfig::new(size, rocks, args.robots);
         cfg.prior_logodds = args.prior_logodds;
-        Self::validate(&cfg)?;
+        Self::validate(&cfg).map_err(|e| ConfigError(format!("--map {}: {e}", args.map)))?;
         Ok(cfg)
     }
 
