@@ -69,4 +69,63 @@ mod tests {
         let mut again = stream(0, 0, 0, 0, Purpose::Environment);
         assert_eq!(first, again.random::<u64>());
     }
+
+    /// Golden values: the first four `u64` and then one `f64` (`random::<f64>()`) of three
+    /// fixed streams.
+    ///
+    /// Recorded from the code as of rand 0.9 / rand_chacha 0.9 (and checked against a
+    /// from-scratch ChaCha8 block function over the key layout of [`stream`]). If this test
+    /// fails after a `rand` or `rand_chacha` upgrade (or a change to the key layout), the
+    /// seeded streams have changed, and with them every seeded figure, table and golden
+    /// result of the project: do not just paste new constants, treat it as a break of
+    /// reproducibility.
+    #[test]
+    fn stream_golden_values() {
+        /// `(seed, trial, robot, round, purpose)`, as [`stream`] takes them.
+        type Args = (u64, u64, u32, u32, Purpose);
+        let cases: [(Args, [u64; 4], u64); 3] = [
+            (
+                (0, 0, 0, 0, Purpose::Environment),
+                [
+                    0x338e_1b09_72e2_6552,
+                    0xe919_cd54_3325_8f26,
+                    0x4459_13eb_06c6_364f,
+                    0xaa3d_01d7_97ef_f1cb,
+                ],
+                0x3fd4_352c_597c_4748, // 0.31574543703856195
+            ),
+            (
+                (7, 1, 2, 3, Purpose::CommitOrder),
+                [
+                    0xa4d0_31e1_d179_aa65,
+                    0xa9c7_e3a1_c609_a396,
+                    0x8179_3c81_440d_81ca,
+                    0x7981_f0cd_364e_98aa,
+                ],
+                0x3fe0_4ba2_00db_f583, // 0.5092325226575415
+            ),
+            (
+                (0x0123_4567_89AB_CDEF, 42, ANY_ROBOT, u32::MAX, Purpose::Faults),
+                [
+                    0xe5aa_3bff_78a7_d577,
+                    0xb020_1f6e_c24d_c584,
+                    0x7f3d_6aaf_84c5_591e,
+                    0x3c38_f87e_9497_894f,
+                ],
+                0x3fe3_72d1_29bd_bb94, // 0.6077657523400029
+            ),
+        ];
+        for ((seed, trial, robot, round, purpose), words, float_bits) in cases {
+            let mut r = stream(seed, trial, robot, round, purpose);
+            let got: [u64; 4] = std::array::from_fn(|_| r.random());
+            assert_eq!(got, words, "u64 stream of {:?}", (seed, trial, robot, round, purpose));
+            let f: f64 = r.random();
+            assert_eq!(
+                f.to_bits(),
+                float_bits,
+                "f64 after four u64 of {:?}: {f:?}",
+                (seed, trial, robot, round, purpose)
+            );
+        }
+    }
 }
