@@ -24,6 +24,7 @@
 //! - [`experiment`]: paired experiments (arms, runner, statistics, reports).
 //! - [`demo`]: the `fedaif demo` walk-through.
 #![warn(missing_docs)]
+#![deny(unsafe_code)]
 
 #[cfg(not(target_endian = "little"))]
 compile_error!("fedaif's wire format is little-endian and is read in place; big-endian hosts are not supported");

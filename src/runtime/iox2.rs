@@ -25,6 +25,7 @@
 //! - **Files**: every node uses the prefix [`PREFIX`] under iceoryx2's default root; dead
 //!   nodes left by a crash are cleaned by the next launcher or world ([`cleanup_dead_nodes`]).
 
+use std::mem::MaybeUninit;
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::listener::Listener;
@@ -33,6 +34,8 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
+use iceoryx2::sample_mut::SampleMut;
+use iceoryx2::sample_mut_uninit::SampleMutUninit;
 
 use super::transport::{Addressee, Topic, Transport, TransportError};
 
@@ -320,6 +323,40 @@ impl Iox2 {
     }
 }
 
+/// Let `fill` write a loaned sample's payload in place, as `&mut [u8]` of exactly the
+/// loaned length, and mark the sample initialized.
+///
+/// `fill` must write every byte (the [`Transport::publish`] contract); a byte it skips
+/// goes out holding whatever the loan held before (zero, or an earlier sample's byte).
+/// This is the only unsafe code in fedaif.
+fn fill_loan(
+    mut sample: SampleMutUninit<ipc::Service, [MaybeUninit<u8>], ()>,
+    fill: &mut dyn FnMut(&mut [u8]),
+) -> SampleMut<ipc::Service, [u8], ()> {
+    let payload = sample.payload_mut();
+    let (ptr, len) = (payload.as_mut_ptr().cast::<u8>(), payload.len());
+    // SAFETY (iceoryx2 0.10):
+    // - Pointer and length: `payload_mut` is the loan's own `[MaybeUninit<u8>]`, whose length
+    //   is the header's element count, which `loan_slice_uninit(len)` set to `len` (for `u8`
+    //   elements `number_of_elements` is that count times 1 / 1). `MaybeUninit<u8>` has the
+    //   size and alignment (1) of `u8`, so `ptr` is aligned and valid for `len` reads and
+    //   writes within the one chunk.
+    // - No aliasing: the chunk is this sample's alone until `send` (the sender refuses a
+    //   chunk whose reference count is not zero; subscribers see it only after `send`), and
+    //   the `&mut [u8]` lives only for the call to `fill`, while `sample` is not touched.
+    // - Initialized bytes for `from_raw_parts_mut`: every `u8` bit pattern is valid, and the
+    //   payload bytes are defined: each data segment is a new POSIX shared-memory object
+    //   (`shm_open` with `O_EXCL`, then `ftruncate`, which the kernel fills with zeros),
+    //   mapped with `mmap`, and a segment's pool allocator hands out buckets of one layout,
+    //   so a payload byte holds either that zero or a byte an earlier `fill` wrote.
+    // - `assume_init`: its precondition is that every element is initialized; `fill` has
+    //   written every byte of the `len` (its contract), over bytes that were defined before.
+    unsafe {
+        fill(std::slice::from_raw_parts_mut(ptr, len));
+        sample.assume_init()
+    }
+}
+
 impl Iox2 {
     /// Loan `len` bytes on `topic`, let `fill` write them, send, then ring the doorbell of
     /// every endpoint `k` (index into `bells`) subscribed to `topic` for which `ring(k)`.
@@ -336,18 +373,8 @@ impl Iox2 {
             .find(|(t, _)| *t == topic)
             .map(|(_, p)| p)
             .ok_or_else(|| TransportError::Io(format!("this endpoint does not publish on {topic:?}")))?;
-        let mut sample = publisher.loan_slice_uninit(len).map_err(io("loaning a sample"))?;
-        let payload = sample.payload_mut();
-        // SAFETY: the loan is `len` bytes of a POSIX shared-memory segment mapped into this
-        // process; mapped memory always holds defined bytes (zero when the segment was
-        // created, an earlier sample's bytes afterwards), so viewing it as `[u8]` reads
-        // nothing undefined. `fill` writes every byte of the message before it is sent.
-        let bytes = unsafe { std::slice::from_raw_parts_mut(payload.as_mut_ptr().cast::<u8>(), payload.len()) };
-        fill(bytes);
-        // SAFETY: the bytes were defined before `fill` (see above) and `fill` wrote the
-        // message over them; the `Transport::publish` contract is that it writes every byte.
-        let sample = unsafe { sample.assume_init() };
-        sample.send().map_err(io("sending a sample"))?;
+        let sample = publisher.loan_slice_uninit(len).map_err(io("loaning a sample"))?;
+        fill_loan(sample, fill).send().map_err(io("sending a sample"))?;
         // The endpoints subscribed to the topic: the world (0) and the robots (1..=team).
         let subscribed = match topic {
             Topic::Actions => 0..=0,

@@ -10,6 +10,7 @@
 //! every robot fuses each round's increments by sender id through its ledger.
 
 pub mod faults;
+#[allow(unsafe_code)]
 pub mod iox2;
 pub mod launcher;
 pub mod protocol;
