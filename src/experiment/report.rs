@@ -2,7 +2,6 @@
 //! Table 1, paired comparisons with Wilcoxon p-values, per-trial CSV and a JSON summary.
 
 use std::fmt::Write as _;
-use std::io::Write as _;
 use std::path::Path;
 
 use super::TrialMetrics;
@@ -149,7 +148,28 @@ pub fn comparisons(pairs: &[Paired]) -> String {
     s
 }
 
+/// The arm column of a `trials.csv` row: a row is `(ArmColumn, &TrialMetrics)`, which
+/// csv writes as the arm and then [`TrialMetrics`]' fields in declaration order, under
+/// the field names (csv cannot `#[serde(flatten)]`, but it flattens a tuple of structs).
+#[derive(serde::Serialize)]
+struct ArmColumn<'a> {
+    arm: &'a str,
+}
+
+/// The header of `trials.csv`, taken from the serde field names of a row: `arm`, then
+/// those of [`TrialMetrics`]. csv would write it only before a first row, and a run of
+/// zero trials still gets a header.
+fn trials_header() -> csv::Result<csv::ByteRecord> {
+    let mut probe = csv::Writer::from_writer(Vec::new());
+    probe.serialize((ArmColumn { arm: "" }, &TrialMetrics::default()))?;
+    let bytes = probe.into_inner().map_err(|e| csv::Error::from(e.into_error()))?;
+    csv::Reader::from_reader(bytes.as_slice()).byte_headers().cloned()
+}
+
 /// Write `trials.csv` (one row per arm and trial) and `summary.json` into `dir`.
+///
+/// Floats in `trials.csv` are written as csv writes them (shortest round-trip form, as
+/// `1.0` or `1e-7`), so every value reads back exactly.
 pub fn write_outputs(
     dir: &Path,
     config: &serde_json::Value,
@@ -158,32 +178,13 @@ pub fn write_outputs(
     pairs: &[Paired],
 ) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
-    let mut csv = std::io::BufWriter::new(std::fs::File::create(dir.join("trials.csv"))?);
-    writeln!(
-        csv,
-        "arm,trial,reward,co_sense,kl,kl_reverse,fusion_error,belief_accuracy,episode_steps,plan_us,anticipated_msgs,anticipated_payload,anticipated_wire,realized_msgs,realized_payload,realized_wire"
-    )?;
+    let mut csv = csv::WriterBuilder::new()
+        .has_headers(false)
+        .from_path(dir.join("trials.csv"))?;
+    csv.write_byte_record(&trials_header()?)?;
     for (arm, trials) in arms {
         for t in trials {
-            writeln!(
-                csv,
-                "{arm},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                t.trial,
-                t.reward,
-                t.co_sense,
-                t.kl,
-                t.kl_reverse,
-                t.fusion_error,
-                t.belief_accuracy,
-                t.episode_steps,
-                t.plan_us,
-                t.anticipated_msgs,
-                t.anticipated_payload,
-                t.anticipated_wire,
-                t.realized_msgs,
-                t.realized_payload,
-                t.realized_wire
-            )?;
+            csv.serialize((ArmColumn { arm }, t))?;
         }
     }
     csv.flush()?;
@@ -194,4 +195,106 @@ pub fn write_outputs(
     });
     std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&json)? + "\n")?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The columns of `trials.csv` as the hand-written writer had them; readers of the
+    /// file depend on them.
+    const HEADER: &str = "arm,trial,reward,co_sense,kl,kl_reverse,fusion_error,belief_accuracy,episode_steps,plan_us,anticipated_msgs,anticipated_payload,anticipated_wire,realized_msgs,realized_payload,realized_wire";
+
+    fn metrics(trial: u64, x: f64) -> TrialMetrics {
+        TrialMetrics {
+            trial,
+            reward: x,
+            co_sense: 2.0,
+            kl: 1e-300,
+            kl_reverse: f64::INFINITY,
+            fusion_error: f64::NAN,
+            belief_accuracy: 0.1 + 0.2,
+            episode_steps: 1e21,
+            plan_us: -0.0,
+            anticipated_msgs: 3.0,
+            anticipated_payload: 6.5,
+            anticipated_wire: 40.0,
+            realized_msgs: f64::MIN_POSITIVE,
+            realized_payload: f64::MAX,
+            realized_wire: 1.0 / 3.0,
+        }
+    }
+
+    fn fields(t: &TrialMetrics) -> [f64; 15] {
+        [
+            t.trial as f64,
+            t.reward,
+            t.co_sense,
+            t.kl,
+            t.kl_reverse,
+            t.fusion_error,
+            t.belief_accuracy,
+            t.episode_steps,
+            t.plan_us,
+            t.anticipated_msgs,
+            t.anticipated_payload,
+            t.anticipated_wire,
+            t.realized_msgs,
+            t.realized_payload,
+            t.realized_wire,
+        ]
+    }
+
+    fn read_csv(path: &Path) -> (String, Vec<Vec<String>>) {
+        let text = std::fs::read_to_string(path).unwrap();
+        let header = text.lines().next().unwrap().to_string();
+        let mut r = csv::Reader::from_reader(text.as_bytes());
+        let rows = r
+            .records()
+            .map(|rec| rec.unwrap().iter().map(str::to_string).collect())
+            .collect();
+        (header, rows)
+    }
+
+    #[test]
+    fn trials_csv_keeps_its_columns_and_every_value() {
+        let dir = std::env::temp_dir().join(format!("fedaif-report-{}", std::process::id()));
+        let arms = vec![
+            (
+                "CF-CP-exact".to_string(),
+                vec![metrics(0, 26.09064224163662), metrics(1, -3.5)],
+            ),
+            ("a, \"quoted\" arm".to_string(), vec![metrics(7, 0.0)]),
+        ];
+        let summaries: Vec<ArmSummary> = arms.iter().map(|(a, t)| summarize(a, t)).collect();
+        write_outputs(&dir, &serde_json::json!({"k": 1}), &arms, &summaries, &[]).unwrap();
+
+        let (header, rows) = read_csv(&dir.join("trials.csv"));
+        assert_eq!(header, HEADER);
+        let expected: Vec<(&String, &TrialMetrics)> =
+            arms.iter().flat_map(|(a, ts)| ts.iter().map(move |t| (a, t))).collect();
+        assert_eq!(rows.len(), expected.len());
+        for (row, (arm, t)) in rows.iter().zip(expected) {
+            assert_eq!(&row[0], arm);
+            let got: Vec<f64> = row[1..].iter().map(|v| v.parse().unwrap()).collect();
+            let want = fields(t);
+            assert_eq!(got.len(), want.len());
+            for (g, w) in got.iter().zip(want) {
+                assert!(g.to_bits() == w.to_bits() || (g.is_nan() && w.is_nan()), "{g} != {w}");
+            }
+        }
+
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(summary["config"]["k"], 1);
+        assert_eq!(summary["arms"][1]["arm"], "a, \"quoted\" arm");
+
+        // No trials: the header alone, as before.
+        write_outputs(&dir, &serde_json::Value::Null, &[], &[], &[]).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(dir.join("trials.csv")).unwrap(),
+            format!("{HEADER}\n")
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
