@@ -75,7 +75,10 @@ pub struct Faulty<T> {
     cfg: FaultConfig,
     receiver: u32,
     copies: BTreeMap<(u16, u32, u8), u32>,
-    held: Vec<(u32, Vec<u8>)>,
+    /// Delayed blocks with the round at which they are due: a block's round plus
+    /// `delay_rounds`, in `u64` so that no round or delay can overflow; one due past
+    /// `u32::MAX` is never due and waits for [`Faulty::release_all`].
+    held: Vec<(u64, Vec<u8>)>,
     latest_round: u32,
     stats: FaultStats,
 }
@@ -118,7 +121,8 @@ impl<T: Transport> Faulty<T> {
         };
         let m = view.meta();
         let copy = self.copies.entry((m.sender, m.round, m.kind.code())).or_insert(0);
-        *copy += 1;
+        // Saturating: a block replayed 2^32 times must not overflow (it keeps its last key).
+        *copy = copy.saturating_add(1);
         let key = (u64::from(m.sender) << 40) ^ (u64::from(m.kind.code()) << 32) ^ u64::from(*copy);
         let mut rng = stream(self.cfg.seed, key, self.receiver, m.round, Purpose::Faults);
         let drop = self.cfg.link_drop.get(&m.sender).copied().unwrap_or(self.cfg.drop);
@@ -175,14 +179,15 @@ impl<T: Transport> Transport for Faulty<T> {
             if delayed {
                 self.stats.delayed += 1;
                 let round = wire::decode(&bytes).map_or(0, |v| v.meta().round);
-                self.held.push((round + self.cfg.delay_rounds, bytes));
+                self.held
+                    .push((u64::from(round) + u64::from(self.cfg.delay_rounds), bytes));
             } else {
                 out.push((topic, bytes));
             }
         }
         // Release what is due.
         let latest = self.latest_round;
-        let (due, keep): (Vec<_>, Vec<_>) = self.held.drain(..).partition(|(at, _)| *at <= latest);
+        let (due, keep): (Vec<_>, Vec<_>) = self.held.drain(..).partition(|(at, _)| *at <= u64::from(latest));
         self.held = keep;
         out.extend(due.into_iter().map(|(_, b)| (Topic::Blocks, b)));
         if self.cfg.reorder && out.len() > 1 {
@@ -298,6 +303,42 @@ mod tests {
         assert_eq!(s.dropped, 100);
         assert!(a.iter().all(|(sender, _)| *sender != 2));
         assert_eq!(a.len(), 300);
+    }
+
+    /// A delay past the last round (a huge round from a hostile or corrupt block, or a
+    /// huge `delay_rounds`) neither overflows (it panicked in a debug build) nor wraps
+    /// (in release the block came out at once): the block is held until `release_all`.
+    #[test]
+    fn a_delay_past_the_last_round_holds_the_block() {
+        let mut ends = InProc::team(&[vec![], vec![Topic::Blocks]]);
+        let rx = ends.pop().unwrap();
+        let mut tx = ends.pop().unwrap();
+        let cfg = FaultConfig {
+            delay_prob: 1.0,
+            delay_rounds: 5,
+            ..FaultConfig::none()
+        };
+        let mut rx = Faulty::new(rx, 1, cfg);
+        let mut arrived = Vec::new();
+        for (round, delay) in [(u32::MAX - 1, 5), (u32::MAX, 5), (3, u32::MAX)] {
+            rx.cfg.delay_rounds = delay;
+            let b = block(0, round);
+            tx.publish(Topic::Blocks, b.len(), &mut |buf| buf.copy_from_slice(&b))
+                .unwrap();
+            rx.poll(Duration::from_millis(50), &mut |_, bytes| {
+                arrived.push(wire::decode(bytes).unwrap().meta().round);
+            })
+            .unwrap();
+        }
+        assert_eq!(arrived, Vec::<u32>::new(), "nothing is due before a later round exists");
+        assert_eq!(rx.stats().delayed, 3);
+        assert_eq!(rx.held(), 3);
+        let released: Vec<u32> = rx
+            .release_all()
+            .iter()
+            .map(|b| wire::decode(b).unwrap().meta().round)
+            .collect();
+        assert_eq!(released, vec![u32::MAX - 1, u32::MAX, 3]);
     }
 
     #[test]
