@@ -17,6 +17,10 @@
 //!
 //! The epistemic channel ([`EpistemicMode`]) and the pragmatic channel (consumable
 //! resources, Remark 2) can each be switched off, as the paper's ablations do.
+//!
+//! [`PlanCodec`] carries the epistemic channel across processes: it turns an
+//! [`Epistemic`] message into the entries of a wire block and back, and validates a
+//! received message, its cost to evaluate included ([`PlanLimits`]).
 
 mod codec;
 mod coordinated;
