@@ -74,6 +74,13 @@ use crate::family::{
 };
 use crate::wire::{BlockKind, BlockView};
 
+/// The pooled support per unknown above which [`Finite`]'s receiving side
+/// ([`Coordinated::coordinated_gain`]) fails a `debug_assert!`: `2^20`, 64 times the
+/// default [`PlanLimits::max_pooled_support`]. Release builds do not check it (the
+/// results of legitimate plans are unchanged); checking received plans with
+/// [`PlanCodec::check_pooled`] is the documented precondition.
+pub const SUPPORT_CEILING: usize = 1 << 20;
+
 /// What a receiver accepts in one anticipated message, and in all the messages it plans
 /// with in one round.
 ///
@@ -113,7 +120,7 @@ pub struct PlanLimits {
     /// Most support points on one unknown of the readings of all the finite plans a
     /// robot plans with in one round, pooled as the finite sum pools them
     /// ([`PlanCodec::check_pooled`]). Default `2^14 = 16384`, 64 times the worst
-    /// RockSample pool of the paper's team sizes.
+    /// RockSample pool of the paper's team sizes; below [`SUPPORT_CEILING`].
     pub max_pooled_support: usize,
     /// Most planned visits of one Dirichlet message in total (for a mean increment, the
     /// sum of its values, which is the total of the visits it anticipates). Default
@@ -575,6 +582,32 @@ impl Finite {
         }
         Ok(())
     }
+
+    /// The largest pooled support of `given` (all readings of all plans, pooled by
+    /// unknown) on the unknowns `plan` reads: what the finite sum enumerates.
+    fn pooled_support_read_by(&self, plan: &FinitePlan, given: &[FinitePlan]) -> usize {
+        let mut read: Vec<u32> = plan.readings.iter().map(|r| r.unknown).collect();
+        read.sort_unstable();
+        read.dedup();
+        read.iter()
+            .map(|&u| {
+                let acc: Vec<f64> = given
+                    .iter()
+                    .flat_map(|g| g.readings.iter())
+                    .filter(|r| r.unknown == u)
+                    .map(|r| r.accuracy)
+                    .collect();
+                self.support_size_unknown(&acc)
+            })
+            .max()
+            .unwrap_or(0)
+    }
+}
+
+/// Whether the pooled support of `given` on the unknowns `plan` reads is within
+/// [`SUPPORT_CEILING`] (the receiving side's debug check).
+pub(super) fn pooled_support_within_ceiling(family: &Finite, plan: &FinitePlan, given: &[FinitePlan]) -> bool {
+    family.pooled_support_read_by(plan, given) <= SUPPORT_CEILING
 }
 
 /// The readings of `plan`, sorted by unknown (stable), borrowed when already so.
@@ -1387,6 +1420,37 @@ mod tests {
                 index: 65_536
             })
         );
+    }
+
+    /// The receiving side refuses, in debug builds, to start an exact sum over a pool
+    /// past the ceiling.
+    #[test]
+    #[cfg(debug_assertions)]
+    #[should_panic(expected = "check_pooled")]
+    fn the_receiving_side_asserts_the_ceiling() {
+        let f = Finite::binary(1).unwrap();
+        let forged = readings(&(0..21).map(|k| (0, 0.6 + 0.01 * f64::from(k))).collect::<Vec<_>>());
+        let own = FinitePlan::repeated(0, 0.9, 1);
+        let eta = f.prior_uniform();
+        f.coordinated_gain(&eta, &eta, &own, &[&forged], EpistemicMode::Exact);
+    }
+
+    #[test]
+    fn the_receiving_side_admits_what_the_limits_admit() {
+        let f = Finite::binary(1).unwrap();
+        let eta = f.prior_uniform();
+        let msg = |o: f64| readings(&(0..7).map(|k| (0, o + 0.01 * f64::from(k))).collect::<Vec<_>>());
+        let (a, b) = (msg(0.6), msg(0.605));
+        assert!(f.check_pooled(&[&a, &b], &limits()).is_ok());
+        let own = FinitePlan::repeated(0, 0.9, 1);
+        let g = f.coordinated_gain(&eta, &eta, &own, &[&a, &b], EpistemicMode::Exact);
+        assert!(g.is_finite() && g > 0.0);
+        // Plans not read by the candidate do not count toward its check.
+        let other = Finite::binary(2).unwrap();
+        let eta2 = other.prior_uniform();
+        let big = readings(&(0..21).map(|k| (1, 0.6 + 0.01 * f64::from(k))).collect::<Vec<_>>());
+        let g = other.coordinated_gain(&eta2, &eta2, &own, &[&big], EpistemicMode::Exact);
+        assert!(g.is_finite());
     }
 
     #[test]

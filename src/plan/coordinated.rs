@@ -41,6 +41,13 @@ pub trait Coordinated: ConjugateFamily {
     /// The conditional gain of `plan` given the received messages, where
     /// `eta_tilde = eta_g + Σ anticipated increments` (eq. (counterfactual)). The default
     /// evaluates the gain at `eta_tilde`, which Theorem 1(a),(b) makes exact.
+    ///
+    /// Precondition on `received`: each message passed
+    /// [`super::PlanCodec::check_epistemic`] (or was decoded by
+    /// [`super::PlanCodec::decode_epistemic`]) and the slice passed
+    /// [`super::PlanCodec::check_pooled`], under the receiver's [`super::PlanLimits`].
+    /// Otherwise the cost is unbounded: a finite class's exact sum grows exponentially in
+    /// the number of distinct accuracies the received plans report on one unknown.
     fn coordinated_gain(
         &self,
         eta_g: &[f64],
@@ -125,7 +132,11 @@ impl Coordinated for Finite {
 
     /// `Mean`: the gain at `eta_tilde` (Theorem 1(c) says it can miss the redundancy);
     /// `Exact`: the finite sum over the support of the reported readings' increment,
-    /// under the shared belief plus any mean increments received.
+    /// under the shared belief plus any mean increments received. Its cost is
+    /// `O(L · S(received on u) · S(plan on u))` per unknown `u` the plan reads, so debug
+    /// builds assert that the received plans pool to at most
+    /// [`super::SUPPORT_CEILING`] support points on each such unknown (see the
+    /// precondition on [`Coordinated::coordinated_gain`]).
     fn coordinated_gain(
         &self,
         eta_g: &[f64],
@@ -145,6 +156,12 @@ impl Coordinated for Finite {
                 Epistemic::Plan(p) => given.push(p.clone()),
             }
         }
+        debug_assert!(
+            super::codec::pooled_support_within_ceiling(self, plan, &given),
+            "received plans pool to more than {} support points on an unknown the plan reads; \
+             check them with PlanCodec::check_pooled",
+            super::SUPPORT_CEILING
+        );
         self.conditional_gain(&base, plan, &given)
     }
 }

@@ -26,7 +26,7 @@ mod codec;
 mod coordinated;
 mod planners;
 
-pub use codec::{PlanCodec, PlanError, PlanLimits};
+pub use codec::{PlanCodec, PlanError, PlanLimits, SUPPORT_CEILING};
 pub use coordinated::{Coordinated, Epistemic};
 pub use planners::{
     Commitment, JointOptimum, RoundPlan, TeamValue, commit, exactness_errors, joint_enumeration, naive_plan,
