@@ -6,9 +6,10 @@ use fedaif::family::{
 };
 use fedaif::fusion::FusionRule;
 use fedaif::plan::{
-    Candidate, Coordinated, EpistemicMode, PlanConfig, Rollouts, exactness_errors, joint_enumeration, naive_plan,
-    round_objective, sequential_commitment,
+    Candidate, Coordinated, Epistemic, EpistemicMode, PlanCodec, PlanConfig, PlanLimits, Rollouts, exactness_errors,
+    joint_enumeration, naive_plan, round_objective, sequential_commitment,
 };
+use fedaif::wire::{self, BlockKind, BlockMeta, Encoding, Schema};
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -350,5 +351,272 @@ fn redundancy_is_total_correlation_and_fusion_does_not_remove_it() {
         let p2: Vec<GaussianPlan> = np2.commitments.iter().map(|c| c.candidate.plan.clone()).collect();
         let r2 = p2.iter().map(|p| fam.gain(&next, p)).sum::<f64>() - fam.joint_gain(&next, &p2);
         assert!(r2 > 1e-6, "{rule:?}: redundancy {r2}");
+    }
+}
+
+// ---------------------------------------------------------------- the plan codec
+
+/// A value for an entry: mostly a point `u ∈ [0, 1)` of the kind's domain (mapped by
+/// [`in_domain`]), otherwise any bit pattern or a special value, taken as is.
+#[derive(Debug, Clone, Copy)]
+enum CodecValue {
+    Domain(f64),
+    Raw(f64),
+}
+
+fn codec_value() -> impl Strategy<Value = CodecValue> {
+    prop_oneof![
+        8 => (0.0f64..1.0).prop_map(CodecValue::Domain),
+        1 => proptest::num::f64::ANY.prop_map(CodecValue::Raw),
+        1 => any::<u64>().prop_map(|b| CodecValue::Raw(f64::from_bits(b))),
+        2 => proptest::sample::select(vec![
+            0.0, -0.0, 0.5, 1.0, -1.0, 1.0 / 3.0, 0.25, 1.0 - 1e-9, f64::NAN, f64::INFINITY, f64::NEG_INFINITY,
+            1e300, -1e300, 4_294_967_295.0, 4_294_967_296.0, f64::MIN_POSITIVE, -f64::MIN_POSITIVE,
+        ])
+        .prop_map(CodecValue::Raw),
+    ]
+}
+
+/// Raw entries of a block (see [`in_domain`]).
+#[derive(Debug, Clone)]
+struct RawEntries {
+    /// (index, whether it is reduced below the kind's dimension + 2, value).
+    entries: Vec<(u32, bool, CodecValue)>,
+    /// 0: as drawn; 1: sorted (nondecreasing); 2: sorted and deduplicated.
+    order: u8,
+    /// Half the cases are clean: every index in range, every value in the domain.
+    clean: bool,
+}
+
+/// Entries of a block: indices mostly below `dim + 2` of the kind, sometimes any `u32`;
+/// values mostly in the kind's domain, sometimes any bit pattern; mostly in the wire's
+/// order (strictly increasing, or nondecreasing), sometimes not.
+fn codec_entries() -> impl Strategy<Value = RawEntries> {
+    (
+        proptest::collection::vec(
+            (
+                any::<u32>(),
+                prop_oneof![9 => Just(true), 1 => Just(false)],
+                codec_value(),
+            ),
+            0..24,
+        ),
+        prop_oneof![1 => Just(0u8), 2 => Just(1u8), 3 => Just(2u8)],
+        any::<bool>(),
+    )
+        .prop_map(|(entries, order, clean)| RawEntries { entries, order, clean })
+}
+
+/// The entries for a block of `kind` from the raw draw: `index_dim` is the dimension of
+/// the kind's indices, `domain` maps `u ∈ [0, 1)` into the kind's values.
+fn in_domain(raw: &RawEntries, index_dim: usize, domain: impl Fn(f64) -> f64) -> Vec<(u32, f64)> {
+    let mut e: Vec<(u32, f64)> = raw
+        .entries
+        .iter()
+        .map(|&(i, small, v)| {
+            let i = if raw.clean {
+                i % index_dim.max(1) as u32
+            } else if small {
+                i % (index_dim as u32 + 2)
+            } else {
+                i
+            };
+            let v = match v {
+                CodecValue::Domain(u) => domain(u),
+                CodecValue::Raw(_) if raw.clean => domain(0.375),
+                CodecValue::Raw(x) => x,
+            };
+            (i, v)
+        })
+        .collect();
+    if raw.order > 0 {
+        e.sort_by_key(|x| x.0);
+    }
+    if raw.order > 1 {
+        e.dedup_by_key(|x| x.0);
+    }
+    e
+}
+
+/// The default limits, or tight ones that refusals by size and support exercise.
+fn codec_limits() -> impl Strategy<Value = PlanLimits> {
+    prop_oneof![
+        1 => Just(PlanLimits::default()),
+        1 => (0usize..24, 1usize..64, 1usize..256, 1usize..512, 0u64..24).prop_map(|(e, s, t, p, v)| PlanLimits {
+            max_entries: e,
+            max_support: s,
+            max_total_support: t,
+            max_pooled_support: p,
+            max_visits: v,
+        }),
+    ]
+}
+
+/// Whatever `decode_epistemic` accepts is accepted again in process, encodes to the
+/// entries it came from, decodes back to itself (directly and through an `f64` block
+/// the wire accepts), and is within `limits` by `within`.
+fn codec_round_trip<F: PlanCodec>(
+    family: &F,
+    schema: &Schema,
+    kind: BlockKind,
+    entries: &[(u32, f64)],
+    limits: &PlanLimits,
+    within: impl Fn(&Epistemic<F::Plan>) -> Result<(), TestCaseError>,
+) -> Result<Option<Epistemic<F::Plan>>, TestCaseError>
+where
+    F::Plan: PartialEq,
+{
+    let msg = match family.decode_epistemic(kind, entries.iter().copied(), limits) {
+        Ok(m) => m,
+        Err(e) => {
+            prop_assert!(!e.cause().is_empty() && !e.to_string().is_empty());
+            prop_assert!(format!("{e:?}").starts_with(e.cause()), "{e:?}");
+            return Ok(None);
+        }
+    };
+    within(&msg)?;
+    prop_assert_eq!(family.check_epistemic(&msg, limits), Ok(()));
+    let (mut idx, mut val) = (Vec::new(), Vec::new());
+    let sent = family
+        .encode_epistemic(&msg, &mut idx, &mut val)
+        .expect("an accepted message encodes");
+    prop_assert_eq!(sent, kind);
+    let written: Vec<(u32, f64)> = idx.iter().map(|&i| u32::from(i)).zip(val.iter().copied()).collect();
+    prop_assert_eq!(&written, &entries.to_vec(), "the entries in wire order");
+    let again = family.decode_epistemic(kind, written.iter().copied(), limits);
+    prop_assert_eq!(again.as_ref(), Ok(&msg));
+    let meta = BlockMeta {
+        family: family.kind(),
+        kind,
+        encoding: Encoding::F64,
+        sender: 0,
+        round: 0,
+        dim: schema.dim_for(kind),
+    };
+    let mut buf = vec![0; wire::block_len(idx.len(), Encoding::F64)];
+    wire::encode_entries_into(&mut buf, &meta, &idx, &val).expect("the wire accepts an accepted message");
+    let view = wire::decode_for(&buf, schema).expect("and decodes it");
+    let from_block = family.decode_block(&view, limits);
+    prop_assert_eq!(from_block.as_ref(), Ok(&msg));
+    Ok(Some(msg))
+}
+
+fn schema_for(family: fedaif::family::FamilyKind, param_dim: usize, contexts: usize, unknowns: usize) -> Schema {
+    Schema {
+        family,
+        param_dim: param_dim as u32,
+        contexts: contexts as u32,
+        unknowns: unknowns as u32,
+        resources: 3,
+        team: 3,
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2048))]
+
+    /// Arbitrary entries of any kind never make the finite decoder panic; an accepted
+    /// plan round-trips, and its support per unknown and in all is within the limits,
+    /// as `Finite::support_size_unknown` counts it; two accepted plans that pass the
+    /// pooled check are evaluated (the receiving side's debug check holds).
+    #[test]
+    fn finite_codec_accepts_only_what_round_trips_within_limits(
+        unknowns in 1usize..6,
+        hypotheses in 2usize..5,
+        code in prop_oneof![1 => 1u8..=8, 2 => Just(2u8), 4 => Just(4u8)],
+        raw in codec_entries(),
+        other in codec_entries(),
+        limits in codec_limits(),
+    ) {
+        let f = Finite::new(unknowns, hypotheses).unwrap();
+        let schema = schema_for(fedaif::family::FamilyKind::Finite, f.dim(), 0, unknowns);
+        let kind = BlockKind::from_code(code).unwrap();
+        // Accuracies in [1/L, 1) (a few distinct values, so supports stay small), or
+        // log-likelihood ratios.
+        let min = 1.0 / hypotheses as f64;
+        let accuracy = |u: f64| min + (1.0 - min) * (u * 8.0).floor() / 8.0;
+        let entries = match kind {
+            BlockKind::PlannedReadings => in_domain(&raw, unknowns, accuracy),
+            _ => in_domain(&raw, f.dim(), |u| 4.0 * u - 2.0),
+        };
+        let within = |m: &Epistemic<FinitePlan>| {
+            match m {
+                Epistemic::Plan(p) => {
+                    prop_assert!(p.readings.len() <= limits.max_entries);
+                    prop_assert!(f.check_plan(p).is_ok());
+                    for u in 0..unknowns as u32 {
+                        let acc: Vec<f64> = p.readings.iter().filter(|r| r.unknown == u).map(|r| r.accuracy).collect();
+                        prop_assert!(f.support_size_unknown(&acc) <= limits.max_support);
+                    }
+                    prop_assert!(f.support_size(&p.readings) <= limits.max_total_support);
+                }
+                Epistemic::Mean(s) => prop_assert!(s.nnz() <= f.dim() && f.check_increment(s).is_ok()),
+            }
+            Ok(())
+        };
+        let a = codec_round_trip(&f, &schema, kind, &entries, &limits, within)?;
+        let other = in_domain(&other, unknowns, accuracy);
+        let b = codec_round_trip(&f, &schema, BlockKind::PlannedReadings, &other, &limits, within)?;
+        if let (Some(a), Some(b)) = (a, b) {
+            if f.check_pooled(&[&a, &b], &limits).is_ok() {
+                let eta = f.prior_logodds(0.3);
+                let own = FinitePlan::new((0..unknowns as u32).map(|u| Reading::new(u, 0.8)).collect());
+                let g = f.coordinated_gain(&eta, &eta, &own, &[&a, &b], EpistemicMode::Exact);
+                prop_assert!(g.is_finite() && g >= -1e-12, "{g}");
+            }
+        }
+    }
+
+    /// The same for Dirichlet counts: accepted visits are integers within the limits.
+    #[test]
+    fn dirichlet_codec_accepts_only_what_round_trips_within_limits(
+        outcomes in proptest::collection::vec(2usize..4, 1..6),
+        code in prop_oneof![1 => 1u8..=8, 2 => Just(2u8), 4 => Just(3u8)],
+        raw in codec_entries(),
+        limits in codec_limits(),
+    ) {
+        let d = Dirichlet::new(outcomes).unwrap();
+        let schema = schema_for(fedaif::family::FamilyKind::Dirichlet, d.dim(), d.contexts(), 0);
+        let kind = BlockKind::from_code(code).unwrap();
+        let entries = match kind {
+            BlockKind::PlannedVisits => in_domain(&raw, d.contexts(), |u| (u * 6.0).floor()),
+            _ => in_domain(&raw, d.dim(), |u| 3.0 * u),
+        };
+        codec_round_trip(&d, &schema, kind, &entries, &limits, |m| {
+            match m {
+                Epistemic::Plan(p) => {
+                    prop_assert!(p.visits.len() <= limits.max_entries.min(d.contexts()));
+                    prop_assert!(d.check_plan(p).is_ok());
+                    prop_assert!(p.visits.iter().map(|v| u64::from(v.1)).sum::<u64>() <= limits.max_visits);
+                }
+                Epistemic::Mean(s) => {
+                    prop_assert!(s.nnz() <= d.dim() && d.check_increment(s).is_ok());
+                    prop_assert!(s.values().iter().sum::<f64>() <= limits.max_visits as f64);
+                }
+            }
+            Ok(())
+        })?;
+    }
+
+    /// The same for Gaussian weights: only mean increments, valid as increments.
+    #[test]
+    fn gaussian_codec_accepts_only_what_round_trips_within_limits(
+        m in 1usize..4,
+        code in prop_oneof![1 => 1u8..=8, 4 => Just(2u8)],
+        raw in codec_entries(),
+        limits in codec_limits(),
+    ) {
+        let g = Gaussian::new(m, 0.5).unwrap();
+        let schema = schema_for(fedaif::family::FamilyKind::Gaussian, g.dim(), 0, 0);
+        let kind = BlockKind::from_code(code).unwrap();
+        // Nonnegative values: a diagonal precision increment is positive semidefinite.
+        let entries = in_domain(&raw, g.dim(), |u| 2.0 * u);
+        codec_round_trip(&g, &schema, kind, &entries, &limits, |msg| {
+            match msg {
+                Epistemic::Mean(s) => prop_assert!(s.nnz() <= g.dim() && g.check_increment(s).is_ok()),
+                Epistemic::Plan(_) => prop_assert!(false, "a Gaussian plan was accepted"),
+            }
+            Ok(())
+        })?;
     }
 }
