@@ -50,6 +50,9 @@ pub enum RuntimeError {
     /// A message broke the protocol.
     #[error("protocol error: {0}")]
     Protocol(String),
+    /// A robot's own anticipated message could not be encoded.
+    #[error("robot {0}: its plan cannot be sent: {1}")]
+    Plan(usize, #[source] crate::plan::PlanError),
     /// The team cannot run this configuration.
     #[error("unsupported team configuration: {0}")]
     Unsupported(String),

@@ -140,7 +140,13 @@ impl<T: Testbed> Robot<'_, T> {
             let mut pooled: Vec<_> = received.iter().filter_map(|r| r.epistemic.as_ref()).collect();
             if let Some(e) = &m.epistemic {
                 pooled.push(e);
-                if !self.agent.member.family().within_limits(&pooled, &Default::default()) {
+                if self
+                    .agent
+                    .member
+                    .family()
+                    .check_pooled(&pooled, &Default::default())
+                    .is_err()
+                {
                     self.inbox.counters.rejected += 1;
                     m.epistemic = None;
                 }
@@ -163,7 +169,12 @@ impl<T: Testbed> Robot<'_, T> {
                 .collect();
             let (mut idx, mut val) = (Vec::new(), Vec::new());
             let kind = match &c.message.epistemic {
-                Some(e) => self.agent.member.family().encode_epistemic(e, &mut idx, &mut val),
+                Some(e) => self
+                    .agent
+                    .member
+                    .family()
+                    .encode_epistemic(e, &mut idx, &mut val)
+                    .map_err(|e| RuntimeError::Plan(self.id, e))?,
                 None => BlockKind::Anticipated,
             };
             let meta = self.meta(kind, id, round);
@@ -191,13 +202,15 @@ impl<T: Testbed> Robot<'_, T> {
         let pc = self.agent.member.plan_config()?;
         let family = self.agent.member.family();
         let epistemic = match p.epistemic {
-            Some((kind, entries)) => match family.decode_epistemic(kind, &entries, &Default::default()) {
-                Ok(e) => Some(e),
-                Err(_) => {
-                    self.inbox.counters.rejected += 1;
-                    None
+            Some((kind, entries)) => {
+                match family.decode_epistemic(kind, entries.iter().copied(), &Default::default()) {
+                    Ok(e) => Some(e),
+                    Err(_) => {
+                        self.inbox.counters.rejected += 1;
+                        None
+                    }
                 }
-            },
+            }
             None => None,
         };
         Some(AnticipatedMessage {

@@ -91,8 +91,7 @@ impl<T: Testbed> Watch<T> {
             kind,
             BlockKind::Anticipated | BlockKind::PlannedReadings | BlockKind::PlannedVisits
         ) {
-            let entries: Vec<(u32, f64)> = view.iter().collect();
-            if let Err(e) = self.family.decode_epistemic(kind, &entries, &Default::default()) {
+            if let Err(e) = self.family.decode_block(&view, &Default::default()) {
                 return self.reject(e.cause());
             }
         }
