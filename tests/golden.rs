@@ -4,6 +4,11 @@
 //! from the code before the refactor. A digest that changes means the numbers changed:
 //! if that is intended (a correction of the model), record the new digest in the same
 //! commit and say why in its message.
+//!
+//! History: recorded before the testbed-trait refactor (Table 1 `0xf3b4_2238_3ff1_5303`,
+//! team `0xd44f_23eb_affe_4c2e`), unchanged by it; then changed by the corrections of
+//! RockSample's reading of the paper, each in its own commit: rollouts discounted from
+//! the decision step (both digests), the Oracle with the pragmatic channel (Table 1).
 
 use std::time::Duration;
 
@@ -69,7 +74,7 @@ fn table1_experiment_is_pinned() {
     assert_eq!(h.0, TABLE1_DIGEST, "Table 1's numbers changed");
 }
 
-const TABLE1_DIGEST: u64 = 0xf3b4_2238_3ff1_5303;
+const TABLE1_DIGEST: u64 = 0x9882_4b09_697e_12a9;
 
 fn spec(arm: &str) -> TeamSpec<RockSample> {
     TeamSpec::new(TeamSettings {
@@ -142,4 +147,4 @@ fn team_run_is_pinned() {
     assert_eq!(h.0, TEAM_DIGEST, "a team's numbers changed");
 }
 
-const TEAM_DIGEST: u64 = 0xd44f_23eb_affe_4c2e;
+const TEAM_DIGEST: u64 = 0xa765_42c3_00a9_a5d9;

@@ -36,6 +36,10 @@
 //!   synchronization replans alone under its local belief (naive planning, no
 //!   messages: the team cannot talk until the synchronization) and goes on; with
 //!   [`RsConfig::replan_when_done`] off it idles instead.
+//! - **Discounting**: the reward is discounted from the start of the episode (γ^t at
+//!   step t), but a rollout scores a policy by its expected free energy from the
+//!   decision step: a reward k steps ahead counts γ^k, so the epistemic term (in nats,
+//!   undiscounted) keeps the same weight against the reward all episode.
 //! - **Perfect readings**: at d = 0, η = 1; the world reports the truth, and the model
 //!   uses accuracy `1 − 2⁻²⁰` so that the log-likelihood ratio stays finite.
 //! - **Co-sense**: the (round, rock) pairs in which two or more rovers took at least one

@@ -15,7 +15,7 @@ pub struct RoverModel<'a> {
     pub rocks: &'a [Cell],
     /// The rover's cell.
     pub pos: Cell,
-    /// Step at which the round starts (for discounting).
+    /// The decision step (rollouts are discounted from it; the horizon cuts them off).
     pub t0: u32,
     /// Known qualities instead of the belief (the Oracle arm, the named exception).
     pub known: Option<&'a [bool]>,
@@ -109,13 +109,16 @@ impl RoverModel<'_> {
 impl Rollouts<FinitePlan> for RoverModel<'_> {
     fn candidates(&self, eta: &[f64], resources: &[f64]) -> Vec<Candidate<FinitePlan>> {
         let g = self.cfg.discount;
-        // Rewards at or past the horizon are never collected.
+        // The expected free energy is evaluated from now: a reward `t` steps ahead is
+        // discounted by γ^t (not γ^(t0 + t), which late in an episode would weigh the
+        // epistemic term γ^−t0 more than the reward). Rewards at or past the horizon are
+        // never collected.
         let disc = |t: usize| {
             let at = self.t0 as usize + t;
             if at >= self.cfg.horizon as usize {
                 0.0
             } else {
-                g.powi(at as i32)
+                g.powi(t as i32)
             }
         };
         let exit_steps = |x: i32| (self.cfg.size - x).max(1) as usize;
