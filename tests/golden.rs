@@ -74,7 +74,7 @@ fn table1_experiment_is_pinned() {
     assert_eq!(h.0, TABLE1_DIGEST, "Table 1's numbers changed");
 }
 
-const TABLE1_DIGEST: u64 = 0x9882_4b09_697e_12a9;
+const TABLE1_DIGEST: u64 = 0xb35d_acfc_85ae_9653;
 
 fn spec(arm: &str) -> TeamSpec<RockSample> {
     TeamSpec::new(TeamSettings {

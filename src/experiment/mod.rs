@@ -57,13 +57,16 @@ pub const STANDARD_ARMS: [&str; 8] = [
 /// Why an arm name was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error(
-    "unknown arm {0:?}: expected Local, Oracle, or FUSION-PLAN with FUSION in NF, CF, CI and PLAN in NP, CP-mean, CP-exact"
+    "unknown arm {0:?}: expected Local, Oracle, Oracle-NP, or FUSION-PLAN with FUSION in NF, CF, CI and PLAN in NP, CP-mean, CP-exact"
 )]
 pub struct UnknownArm(pub String);
 
 impl Arm {
-    /// Parse an arm name such as "CF-CP-exact", "NF-NP", "CI-CP-mean", "Local", "Oracle";
-    /// `ablate` switches one channel off in the coordinated arms.
+    /// Parse an arm name such as "CF-CP-exact", "NF-NP", "CI-CP-mean", "Local", "Oracle"
+    /// (true qualities known, pragmatic planning only: coordinated through the
+    /// anticipated consumption, no epistemic term) or "Oracle-NP" (true qualities known,
+    /// every robot planning alone); `ablate` switches one channel off in the coordinated
+    /// arms (not the Oracle's).
     pub fn parse(name: &str, ablate: Option<Channel>) -> Result<Self, UnknownArm> {
         let cp = |epistemic: EpistemicMode| {
             let mut cfg = PlanConfig {
@@ -80,7 +83,19 @@ impl Arm {
         };
         let (fusion, planning, oracle) = match name {
             "Local" => (None, Planning::Naive, false),
-            "Oracle" => (Some(FusionRule::Exact), Planning::Naive, true),
+            // True θ known, pragmatic planning only: the teammates' anticipated
+            // consumption is kept, the epistemic term is dropped.
+            "Oracle" => (
+                Some(FusionRule::Exact),
+                Planning::Coordinated(PlanConfig {
+                    epistemic: EpistemicMode::Off,
+                    pragmatic: true,
+                    epistemic_weight: 0.0,
+                }),
+                true,
+            ),
+            // The earlier reading: true θ known, every robot planning alone.
+            "Oracle-NP" => (Some(FusionRule::Exact), Planning::Naive, true),
             _ => {
                 let (f, p) = name.split_once('-').ok_or_else(|| UnknownArm(name.into()))?;
                 let fusion = match f {
