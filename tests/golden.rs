@@ -8,7 +8,9 @@
 //! History: recorded before the testbed-trait refactor (Table 1 `0xf3b4_2238_3ff1_5303`,
 //! team `0xd44f_23eb_affe_4c2e`), unchanged by it; then changed by the corrections of
 //! RockSample's reading of the paper, each in its own commit: rollouts discounted from
-//! the decision step (both digests), the Oracle with the pragmatic channel (Table 1).
+//! the decision step (both digests), the Oracle with the pragmatic channel (Table 1),
+//! the headline KL in the paper's direction, KL(q_robot ‖ q_central) (Table 1: the two
+//! KL columns swap).
 
 use std::time::Duration;
 
@@ -74,7 +76,7 @@ fn table1_experiment_is_pinned() {
     assert_eq!(h.0, TABLE1_DIGEST, "Table 1's numbers changed");
 }
 
-const TABLE1_DIGEST: u64 = 0xb35d_acfc_85ae_9653;
+const TABLE1_DIGEST: u64 = 0xff3c_6676_7fb3_694b;
 
 fn spec(arm: &str) -> TeamSpec<RockSample> {
     TeamSpec::new(TeamSettings {

@@ -141,11 +141,12 @@ pub struct TrialMetrics {
     pub reward: f64,
     /// Co-sense count: (round, target) pairs with readings by two or more robots.
     pub co_sense: f64,
-    /// Mean over synchronizations and robots of `KL(q_central ‖ q_robot)` (nats), the
-    /// divergence of the robot's belief from the centralized posterior; it grows without
-    /// bound when a robot is overconfident where the team's data are not.
+    /// Mean over synchronizations and robots of `KL(q_robot ‖ q_central)` (nats), "the
+    /// divergence of the team belief from the centralized posterior" as the paper
+    /// states it (the headline).
     pub kl: f64,
-    /// The same mean of the other direction, `KL(q_robot ‖ q_central)`.
+    /// The same mean of the other direction, `KL(q_central ‖ q_robot)`; it grows
+    /// without bound when a robot is confidently wrong where the team's data are not.
     pub kl_reverse: f64,
     /// Largest absolute difference between a robot's natural parameter and the
     /// centralized posterior's, over all synchronizations.

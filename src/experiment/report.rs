@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use super::TrialMetrics;
-use super::stats::{MeanCi, Wilcoxon, mean_ci, wilcoxon_signed_rank};
+use super::stats::{MeanCi, Wilcoxon, mean_ci, median, wilcoxon_signed_rank};
 
 /// The per-arm summary.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -16,10 +16,14 @@ pub struct ArmSummary {
     pub reward: MeanCi,
     /// Co-sense count per trial.
     pub co_sense: MeanCi,
-    /// Mean `KL(q_central ‖ q_robot)`.
+    /// Mean `KL(q_robot ‖ q_central)` (the paper's direction).
     pub kl: MeanCi,
-    /// Mean `KL(q_robot ‖ q_central)`.
+    /// Its median over trials.
+    pub kl_median: f64,
+    /// Mean `KL(q_central ‖ q_robot)`.
     pub kl_reverse: MeanCi,
+    /// Its median over trials.
+    pub kl_reverse_median: f64,
     /// Largest fusion exactness error over all trials.
     pub fusion_error_max: f64,
     /// Belief accuracy at the end of the episode.
@@ -72,7 +76,9 @@ pub fn summarize(arm: &str, trials: &[TrialMetrics]) -> ArmSummary {
         reward: mean_ci(&column(trials, |t| t.reward)),
         co_sense: mean_ci(&column(trials, |t| t.co_sense)),
         kl: mean_ci(&column(trials, |t| t.kl)),
+        kl_median: median(&column(trials, |t| t.kl)),
         kl_reverse: mean_ci(&column(trials, |t| t.kl_reverse)),
+        kl_reverse_median: median(&column(trials, |t| t.kl_reverse)),
         fusion_error_max: trials.iter().map(|t| t.fusion_error).fold(0.0, f64::max),
         belief_accuracy: mean_ci(&column(trials, |t| t.belief_accuracy)),
         plan_us: mean_ci(&column(trials, |t| t.plan_us)),
@@ -106,23 +112,38 @@ fn fmt_exp(x: f64) -> String {
 }
 
 /// The table in the layout of Table 1 (reward ± CI, co-sense, KL, exactness error),
-/// followed by message sizes and planning time.
+/// followed by message sizes and planning time. KL is `KL(q_robot ‖ q_central)`, mean
+/// and median over trials; "KL rev" the other direction.
 pub fn table(summaries: &[ArmSummary]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{:<13} {:>15} {:>9} {:>8} {:>10} {:>8} {:>9} {:>13} {:>13}",
-        "arm", "reward", "co-sense", "KL", "exact.err", "acc", "plan µs", "antic. B/wire", "real. B/wire"
+        "{:<13} {:>15} {:>9} {:>8} {:>8} {:>8} {:>8} {:>10} {:>8} {:>9} {:>13} {:>13}",
+        "arm",
+        "reward",
+        "co-sense",
+        "KL",
+        "KL med",
+        "KL rev",
+        "rev med",
+        "exact.err",
+        "acc",
+        "plan µs",
+        "antic. B/wire",
+        "real. B/wire"
     );
     for a in summaries {
         let _ = writeln!(
             s,
-            "{:<13} {:>7.2} ± {:<5.2} {:>9.2} {:>8.3} {:>10} {:>8.3} {:>9.1} {:>6.1}/{:<6.1} {:>6.1}/{:<6.1}",
+            "{:<13} {:>7.2} ± {:<5.2} {:>9.2} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>10} {:>8.3} {:>9.1} {:>6.1}/{:<6.1} {:>6.1}/{:<6.1}",
             a.arm,
             a.reward.mean,
             a.reward.half_width,
             a.co_sense.mean,
             a.kl.mean,
+            a.kl_median,
+            a.kl_reverse.mean,
+            a.kl_reverse_median,
             fmt_exp(a.fusion_error_max),
             a.belief_accuracy.mean,
             a.plan_us.mean,

@@ -43,6 +43,22 @@ pub fn mean_ci(xs: &[f64]) -> MeanCi {
     }
 }
 
+/// The median of `xs` (the mean of the two middle values for an even count; NaN when
+/// empty). NaN values sort last.
+pub fn median(xs: &[f64]) -> f64 {
+    if xs.is_empty() {
+        return f64::NAN;
+    }
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
 /// Result of a two-sided paired Wilcoxon signed-rank test.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Wilcoxon {
@@ -127,6 +143,14 @@ pub fn wilcoxon_signed_rank(d: &[f64]) -> Wilcoxon {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn median_of_odd_even_and_empty() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert!(median(&[]).is_nan());
+    }
+
     use super::*;
 
     // Reference values from scipy 1.17.1: stats.wilcoxon(d, zero_method='wilcox',

@@ -181,8 +181,9 @@ where
         let central = referee.world().central(&|_, _| true);
         for &i in active {
             let eta = self.agents[i].member.eta();
-            self.sums.kl += T::kl(self.cfg, &central, eta);
-            self.sums.kl_rev += T::kl(self.cfg, eta, &central);
+            // The paper's direction: the robot's belief from the centralized posterior.
+            self.sums.kl += T::kl(self.cfg, eta, &central);
+            self.sums.kl_rev += T::kl(self.cfg, &central, eta);
             self.sums.kl_count += 1;
             let err = eta.iter().zip(&central).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             self.m.fusion_error = self.m.fusion_error.max(err);

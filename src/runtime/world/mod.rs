@@ -297,7 +297,7 @@ fn end_episode<T: Testbed>(
     report.kl = report
         .final_eta
         .iter()
-        .map(|eta| T::kl(spec.config(), &report.central, eta))
+        .map(|eta| T::kl(spec.config(), eta, &report.central))
         .sum::<f64>()
         / report.final_eta.len().max(1) as f64;
     sv.w.snapshots.retain(|k, _| k.0 > end_round);

@@ -67,7 +67,7 @@ pub struct EpisodeReport {
     /// The centralized posterior over the readings of the realized messages that were
     /// published (equal to `central` unless a robot died mid-round).
     pub published_central: Vec<f64>,
-    /// Mean over robots of `KL(q_central ‖ q_robot)` at the end.
+    /// Mean over robots of `KL(q_robot ‖ q_central)` at the end.
     pub kl: f64,
     /// Largest |η_robot − η_published_central| over the reporting robots and coordinates.
     pub max_deviation: f64,
