@@ -171,10 +171,10 @@ fn run() -> anyhow::Result<ExitCode> {
             testbed: Testbed::Rocksample(args),
         } => rocksample(args)?,
         Command::Demo => fedaif::demo::run(&mut std::io::stdout())?,
-        Command::Team(args) => return fedaif::runtime::launcher::team_main(&args),
+        Command::Team(args) => return Ok(fedaif::runtime::launcher::team_main(&args)?),
         Command::World(args) => fedaif::runtime::launcher::world_main(&args)?,
         Command::Robot(args) => fedaif::runtime::launcher::robot_main(&args)?,
-        Command::Soak(args) => return fedaif::runtime::launcher::soak_main(&args),
+        Command::Soak(args) => return Ok(fedaif::runtime::launcher::soak_main(&args)?),
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -1,0 +1,358 @@
+//! The command-line arguments of the team commands, validated into a team specification.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use super::super::faults::FaultConfig;
+use super::super::{TeamSettings, TeamSpec};
+use super::error::{LaunchError, Result};
+use crate::testbed::{Testbed, TestbedArgs, TestbedName};
+use crate::wire::Encoding;
+
+/// Value encodings on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EncodingName {
+    /// 8-byte values: exact.
+    F64,
+    /// 4-byte values: the paper's compact blocks.
+    F32,
+}
+
+/// What the world and every robot of a team must agree on (the launcher passes it on).
+#[derive(Debug, Clone, clap::Args)]
+pub struct TeamArgs {
+    /// The testbed (rocksample).
+    #[arg(long, default_value = "rocksample")]
+    pub testbed: String,
+    #[command(flatten)]
+    /// The testbed's settings.
+    pub bed: TestbedArgs,
+    /// Episodes to run one after the other (trials TRIAL, TRIAL+1, ...).
+    #[arg(long, default_value_t = 1)]
+    pub episodes: u64,
+    /// Master seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Trial index of the first episode.
+    #[arg(long, default_value_t = 0)]
+    pub trial: u64,
+    /// Fusion and planning: FUSION-PLAN with FUSION in NF, CF, CI and PLAN in NP, CP-mean, CP-exact.
+    #[arg(long, default_value = "CF-CP-exact")]
+    pub arm: String,
+    /// Value encoding of the increment blocks (f64 reproduces the in-process run exactly).
+    #[arg(long, value_enum, default_value = "f64")]
+    pub encoding: EncodingName,
+    /// Seconds to wait for every process to connect.
+    #[arg(long, default_value_t = 20.0)]
+    pub startup_timeout: f64,
+    /// Seconds a phase may take before a silent process is reported dead (strict: the
+    /// run fails; tolerant: the team goes on without it).
+    #[arg(long, default_value_t = 10.0)]
+    pub phase_timeout: f64,
+    /// Tolerate lost, late and duplicated blocks and crashed robots (exact fusion only):
+    /// bounded waits, repair of missing increments, restarted robots admitted again.
+    #[arg(long)]
+    pub tolerate_faults: bool,
+    /// Tolerant mode: milliseconds a robot waits for a teammate's block before it plans
+    /// without it.
+    #[arg(long, default_value_t = 100.0)]
+    pub wait_ms: f64,
+}
+
+/// Faults a robot's fault injector applies to the blocks it receives, on each link
+/// (sender to this robot) independently; seeded, so a run replays exactly.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FaultArgs {
+    /// Probability that a block is lost.
+    #[arg(long, default_value_t = 0.0)]
+    pub drop: f64,
+    /// Rounds by which a delayed block is late (0: no delays).
+    #[arg(long, default_value_t = 0)]
+    pub delay: u32,
+    /// Probability that a block is delayed (when --delay is above 0).
+    #[arg(long, default_value_t = 0.2)]
+    pub delay_prob: f64,
+    /// Probability that a block is delivered twice.
+    #[arg(long, default_value_t = 0.0)]
+    pub dup: f64,
+    /// Shuffle the blocks delivered by each poll.
+    #[arg(long)]
+    pub reorder: bool,
+    /// Seed of the fault decisions (default: the team's seed).
+    #[arg(long)]
+    pub fault_seed: Option<u64>,
+    /// Loss on one link instead of --drop: FROM:TO:P (blocks from robot FROM lost at
+    /// robot TO with probability P); repeat for more links.
+    #[arg(long, value_name = "FROM:TO:P")]
+    pub link_drop: Vec<String>,
+}
+
+impl FaultArgs {
+    /// Validate into the fault configuration of robot `receiver` of the team `spec`
+    /// (`None`: no faults). Faults need a tolerant team.
+    pub fn config<T: Testbed>(&self, spec: &TeamSpec<T>, receiver: usize) -> Result<Option<FaultConfig>> {
+        let (team_seed, team) = (spec.seed(), spec.robots());
+        for (name, p) in [
+            ("--drop", self.drop),
+            ("--delay-prob", self.delay_prob),
+            ("--dup", self.dup),
+        ] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(LaunchError::arg(name, p, "must be a probability from 0 to 1"));
+            }
+        }
+        let mut link_drop = std::collections::BTreeMap::new();
+        for l in &self.link_drop {
+            let parts: Vec<&str> = l.split(':').collect();
+            let parsed = match parts[..] {
+                [f, t, p] => f
+                    .parse::<u16>()
+                    .ok()
+                    .zip(t.parse::<usize>().ok())
+                    .zip(p.parse::<f64>().ok()),
+                _ => None,
+            };
+            let ok = |((f, t), p): &((u16, usize), f64)| usize::from(*f) < team && *t < team && (0.0..=1.0).contains(p);
+            let Some(((from, to), p)) = parsed.filter(ok) else {
+                return Err(LaunchError::arg(
+                    "--link-drop",
+                    l,
+                    "expected FROM:TO:P with robot ids on the team and a probability P from 0 to 1",
+                ));
+            };
+            if to == receiver {
+                link_drop.insert(from, p);
+            }
+        }
+        let any_link = !self.link_drop.is_empty();
+        let cfg = FaultConfig {
+            link_drop,
+            drop: self.drop,
+            delay_prob: if self.delay > 0 { self.delay_prob } else { 0.0 },
+            delay_rounds: self.delay,
+            dup: self.dup,
+            reorder: self.reorder,
+            seed: self.fault_seed.unwrap_or(team_seed),
+        };
+        let none = cfg.drop == 0.0 && cfg.delay_prob == 0.0 && cfg.dup == 0.0 && !cfg.reorder && !any_link;
+        if !none && !spec.tolerant() {
+            return Err(LaunchError::FaultsNeedTolerance);
+        }
+        Ok((!none).then_some(cfg))
+    }
+
+    pub(super) fn to_args(&self) -> Vec<String> {
+        let mut a = vec![
+            "--drop".to_string(),
+            self.drop.to_string(),
+            "--delay".into(),
+            self.delay.to_string(),
+            "--delay-prob".into(),
+            self.delay_prob.to_string(),
+            "--dup".into(),
+            self.dup.to_string(),
+        ];
+        if self.reorder {
+            a.push("--reorder".into());
+        }
+        if let Some(seed) = self.fault_seed {
+            a.extend(["--fault-seed".into(), seed.to_string()]);
+        }
+        for l in &self.link_drop {
+            a.extend(["--link-drop".into(), l.clone()]);
+        }
+        a
+    }
+}
+
+impl TeamArgs {
+    /// The testbed named by `--testbed` (the error names the ones that exist).
+    pub fn testbed(&self) -> Result<TestbedName> {
+        Ok(TestbedName::parse(&self.testbed)?)
+    }
+
+    /// Validate into a [`TeamSpec`] of testbed `T`.
+    pub fn spec<T: Testbed>(&self) -> Result<TeamSpec<T>> {
+        for (name, v) in [
+            ("--startup-timeout", self.startup_timeout),
+            ("--phase-timeout", self.phase_timeout),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= 86_400.0) {
+                return Err(LaunchError::arg(
+                    name,
+                    v,
+                    "must be a positive number of seconds, at most a day",
+                ));
+            }
+        }
+        if !(self.wait_ms.is_finite() && self.wait_ms > 0.0 && self.wait_ms <= 86_400e3) {
+            return Err(LaunchError::arg(
+                "--wait-ms",
+                self.wait_ms,
+                "must be a positive number of milliseconds",
+            ));
+        }
+        let config = T::configure(&self.bed)?;
+        Ok(TeamSpec::new(TeamSettings {
+            config,
+            seed: self.seed,
+            trial: self.trial,
+            episodes: self.episodes,
+            arm: self.arm.clone(),
+            encoding: match self.encoding {
+                EncodingName::F64 => Encoding::F64,
+                EncodingName::F32 => Encoding::F32,
+            },
+            startup_timeout: Duration::from_secs_f64(self.startup_timeout),
+            phase_timeout: Duration::from_secs_f64(self.phase_timeout),
+            tolerant: self.tolerate_faults,
+            wait: Duration::from_secs_f64(self.wait_ms / 1e3),
+        })?)
+    }
+}
+
+/// A specification file the launcher writes for its children: the testbed's name and
+/// the serialized [`TeamSpec`].
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+pub(super) struct SpecFile {
+    pub testbed: TestbedName,
+    pub spec: serde_json::Value,
+}
+
+/// Read the testbed named in a specification file.
+fn spec_file_testbed(path: &Path) -> Result<(TestbedName, String)> {
+    let text = std::fs::read_to_string(path).map_err(LaunchError::file("reading the team specification", path))?;
+    let f: SpecFile = serde_json::from_str(&text).map_err(|source| LaunchError::SpecFile {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Ok((f.testbed, f.spec.to_string()))
+}
+
+/// The team of a world or robot process: from `--spec FILE` when given (as the
+/// launcher passes it), otherwise from the team options.
+pub(super) fn child_spec<T: Testbed>(file: Option<&(TestbedName, String)>, team: &TeamArgs) -> Result<TeamSpec<T>> {
+    match file {
+        Some((_, json)) => Ok(TeamSpec::from_json(json)?),
+        None => team.spec(),
+    }
+}
+
+/// The testbed of a world or robot process.
+pub(super) fn child_testbed(
+    spec: &Option<PathBuf>,
+    team: &TeamArgs,
+) -> Result<(TestbedName, Option<(TestbedName, String)>)> {
+    match spec {
+        Some(p) => {
+            let f = spec_file_testbed(p)?;
+            Ok((f.0, Some(f)))
+        }
+        None => Ok((team.testbed()?, None)),
+    }
+}
+
+/// Where a run writes its results.
+#[derive(Debug, Clone, clap::Args)]
+pub struct OutputArgs {
+    /// Write the per-episode results (rewards, actions, final beliefs) as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Write HdrHistogram interval logs (one file per histogram) into this directory.
+    #[arg(long)]
+    pub hdr_log: Option<PathBuf>,
+}
+
+/// `fedaif world`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct WorldArgs {
+    /// Run identifier: the team's service names carry it.
+    #[arg(long)]
+    pub run: String,
+    /// Read the team from this specification file (as `fedaif team` writes it for its
+    /// children) instead of the team options.
+    #[arg(long)]
+    pub spec: Option<PathBuf>,
+    #[command(flatten)]
+    /// The team.
+    pub team: TeamArgs,
+    #[command(flatten)]
+    /// Outputs.
+    pub out: OutputArgs,
+    /// End after the episode during which this many seconds have passed (soak runs).
+    #[arg(long)]
+    pub stop_after: Option<f64>,
+}
+
+/// `fedaif robot`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RobotArgs {
+    /// Run identifier: the team's service names carry it.
+    #[arg(long)]
+    pub run: String,
+    /// This robot's id, 0 to robots − 1.
+    #[arg(long)]
+    pub id: usize,
+    /// Read the team from this specification file (as `fedaif team` writes it for its
+    /// children) instead of the team options.
+    #[arg(long)]
+    pub spec: Option<PathBuf>,
+    #[command(flatten)]
+    /// The team.
+    pub team: TeamArgs,
+    #[command(flatten)]
+    /// Faults injected into the blocks this robot receives.
+    pub faults: FaultArgs,
+}
+
+/// `fedaif team`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LaunchArgs {
+    #[command(flatten)]
+    /// The team.
+    pub team: TeamArgs,
+    #[command(flatten)]
+    /// Outputs.
+    pub out: OutputArgs,
+    /// Run identifier (default: from the launcher's pid and the clock).
+    #[arg(long)]
+    pub run: Option<String>,
+    #[command(flatten)]
+    /// Faults injected into the blocks every robot receives (needs --tolerate-faults).
+    pub faults: FaultArgs,
+}
+
+/// `fedaif soak`: a tolerant team under injected faults and robot crashes for a set time.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SoakArgs {
+    #[command(flatten)]
+    /// The team (run tolerant, episodes until the time is up).
+    pub team: TeamArgs,
+    #[command(flatten)]
+    /// Faults injected into the blocks every robot receives.
+    pub faults: FaultArgs,
+    #[command(flatten)]
+    /// Outputs.
+    pub out: OutputArgs,
+    /// Minutes to run (the episode under way when the time is up is finished).
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
+    pub minutes: f64,
+    /// Kill a robot (SIGKILL, chosen by the seed) every this many seconds and restart it
+    /// (0: never).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub kill_every: f64,
+    /// Run identifier (default: from the launcher's pid and the clock).
+    #[arg(long)]
+    pub run: Option<String>,
+}
+
+pub(super) fn check_run_id(run: &str) -> Result<()> {
+    if run.is_empty() || run.len() > 40 || !run.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+        return Err(LaunchError::arg(
+            "--run",
+            format!("{run:?}"),
+            "use 1 to 40 letters, digits, '-' or '_'",
+        ));
+    }
+    Ok(())
+}

@@ -1,0 +1,113 @@
+//! Why a launcher entry point failed: one typed error, with the source of every failure
+//! it wraps.
+
+use std::path::PathBuf;
+
+use super::super::{RuntimeError, SpecError, TransportError};
+use crate::testbed::ConfigError;
+
+/// Why `fedaif team`, `soak`, `world` or `robot` failed.
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    /// A command-line value is out of range.
+    #[error("{flag} {value}: {need}")]
+    Arg {
+        /// The option.
+        flag: &'static str,
+        /// The value given.
+        value: String,
+        /// What it must be.
+        need: &'static str,
+    },
+    /// A robot id outside the team.
+    #[error("--id {id}: the team has robots 0 to {last}")]
+    RobotId {
+        /// The id given.
+        id: usize,
+        /// The largest id.
+        last: usize,
+    },
+    /// Faults were asked of a strict team.
+    #[error("fault injection (--drop, --delay, --dup, --reorder, --link-drop) needs --tolerate-faults")]
+    FaultsNeedTolerance,
+    /// The testbed's configuration was refused.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The team specification was refused.
+    #[error(transparent)]
+    Spec(#[from] SpecError),
+    /// The team's transport could not be opened.
+    #[error("opening {who}'s transport: {source}")]
+    Transport {
+        /// The world or the robot.
+        who: String,
+        /// Why.
+        #[source]
+        source: TransportError,
+    },
+    /// The run failed.
+    #[error(transparent)]
+    Run(#[from] RuntimeError),
+    /// A file could not be read or written.
+    #[error("{what} {}: {source}", path.display())]
+    File {
+        /// What the file is for.
+        what: &'static str,
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A specification file is not one.
+    #[error("{}: not a fedaif team specification: {source}", path.display())]
+    SpecFile {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// Starting or watching a process failed.
+    #[error("{what}: {source}")]
+    Process {
+        /// What was being done.
+        what: String,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A process of the team died.
+    #[error("{name} (pid {pid}) died: {status}")]
+    Died {
+        /// Which process.
+        name: String,
+        /// Its pid.
+        pid: u32,
+        /// How it ended.
+        status: std::process::ExitStatus,
+    },
+    /// After repair the beliefs are not the centralized posterior (tolerant runs).
+    #[error("after repair the team's beliefs are not the centralized posterior: {}", .0.join("; "))]
+    Checks(Vec<String>),
+}
+
+impl LaunchError {
+    /// An out-of-range command-line value.
+    pub(super) fn arg(flag: &'static str, value: impl ToString, need: &'static str) -> Self {
+        Self::Arg {
+            flag,
+            value: value.to_string(),
+            need,
+        }
+    }
+
+    /// A file that could not be read or written.
+    pub(super) fn file(what: &'static str, path: &std::path::Path) -> impl FnOnce(std::io::Error) -> Self {
+        let path = path.to_path_buf();
+        move |source| Self::File { what, path, source }
+    }
+}
+
+/// The launcher's results.
+pub type Result<T> = std::result::Result<T, LaunchError>;

@@ -1,0 +1,255 @@
+//! Starting, watching and stopping the processes of a team.
+
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitCode};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use rand::Rng;
+
+use super::super::TeamSpec;
+use super::super::iox2::cleanup_dead_nodes;
+use super::args::{FaultArgs, OutputArgs, SpecFile, check_run_id};
+use super::error::{LaunchError, Result};
+use crate::testbed::{Testbed, TestbedName};
+
+/// Environment variable through which the launcher tells its children its pid.
+const LAUNCHED_BY: &str = "FEDAIF_LAUNCHER_PID";
+
+/// A process started by `fedaif team` asks the kernel for SIGTERM when the launcher dies,
+/// so that a SIGKILLed launcher leaves no team running; one started by hand does nothing.
+pub(super) fn die_with_launcher() {
+    let Some(parent) = std::env::var(LAUNCHED_BY).ok().and_then(|p| p.parse::<i32>().ok()) else {
+        return;
+    };
+    let _ = rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM));
+    // The launcher may have died before the request was in place.
+    if rustix::process::getppid().map(|p| p.as_raw_nonzero().get()) != Some(parent) {
+        std::process::exit(130);
+    }
+}
+
+struct Party {
+    name: String,
+    child: Child,
+    status: Option<std::process::ExitStatus>,
+}
+
+fn stop_all(parties: &mut [Party], grace: Duration) {
+    for p in parties.iter_mut().filter(|p| p.status.is_none()) {
+        if let Some(pid) = rustix::process::Pid::from_raw(p.child.id() as i32) {
+            let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+        }
+    }
+    let deadline = Instant::now() + grace;
+    while Instant::now() < deadline && parties.iter().any(|p| p.status.is_none()) {
+        for p in parties.iter_mut().filter(|p| p.status.is_none()) {
+            p.status = p.child.try_wait().ok().flatten();
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for p in parties.iter_mut().filter(|p| p.status.is_none()) {
+        let _ = p.child.kill();
+        p.status = p.child.wait().ok();
+    }
+}
+
+/// A soak run's schedule.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct SoakPlan {
+    pub seconds: f64,
+    pub kill_every: Option<Duration>,
+}
+
+pub(super) fn launch<T: Testbed>(
+    spec: &TeamSpec<T>,
+    faults: &FaultArgs,
+    out: &OutputArgs,
+    run: Option<&str>,
+    soak: Option<SoakPlan>,
+) -> Result<ExitCode> {
+    let run = match run {
+        Some(r) => r.to_string(),
+        None => format!(
+            "{}-{}",
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_millis() % 1_000_000_000)
+                .unwrap_or(0)
+        ),
+    };
+    check_run_id(&run)?;
+    // A failed clean-up does not stop this run: its services have names of their own.
+    match cleanup_dead_nodes() {
+        Ok(0) => {}
+        Ok(stale) => tracing::info!("fedaif: removed {stale} dead iceoryx2 node(s) left by an earlier run"),
+        Err(e) => tracing::warn!("fedaif: cleaning up after earlier crashed runs: {e}"),
+    }
+    let exe = std::env::current_exe().map_err(|source| LaunchError::Process {
+        what: "finding this executable to start the world and the robots".into(),
+        source,
+    })?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).map_err(|source| LaunchError::Process {
+            what: "installing the signal handlers".into(),
+            source,
+        })?;
+    }
+    // The children read the team from one file: the specification as validated here.
+    let spec_path = std::env::temp_dir().join(format!("fedaif-{run}.spec.json"));
+    let file = SpecFile {
+        testbed: TestbedName::parse(T::NAME)?,
+        spec: serde_json::from_str(&spec.to_json()).expect("a specification is JSON"),
+    };
+    let text = serde_json::to_string(&file).expect("a specification file serializes");
+    std::fs::write(&spec_path, text).map_err(LaunchError::file("writing the team specification", &spec_path))?;
+    let _remove_spec = RemoveOnDrop(spec_path.clone());
+    let spawn = |name: String, mut cmd: Command| -> Result<Party> {
+        // The children stop when the launcher dies, even by SIGKILL (see `die_with_launcher`).
+        cmd.env(LAUNCHED_BY, std::process::id().to_string());
+        let child = cmd.spawn().map_err(|source| LaunchError::Process {
+            what: format!("starting {name} from {}", exe.display()),
+            source,
+        })?;
+        Ok(Party {
+            name,
+            child,
+            status: None,
+        })
+    };
+    let robot_cmd = |i: usize| {
+        let mut robot = Command::new(&exe);
+        robot
+            .arg("robot")
+            .arg("--run")
+            .arg(&run)
+            .arg("--id")
+            .arg(i.to_string())
+            .arg("--spec")
+            .arg(&spec_path)
+            .args(faults.to_args());
+        robot
+    };
+    let mut parties = Vec::with_capacity(spec.robots() + 1);
+    let mut world = Command::new(&exe);
+    world.arg("world").arg("--run").arg(&run).arg("--spec").arg(&spec_path);
+    if let Some(j) = &out.json {
+        world.arg("--json").arg(j);
+    }
+    if let Some(d) = &out.hdr_log {
+        world.arg("--hdr-log").arg(d);
+    }
+    if let Some(plan) = soak {
+        world.arg("--stop-after").arg(plan.seconds.to_string());
+    }
+    parties.push(spawn("the world".into(), world)?);
+    for i in 0..spec.robots() {
+        match spawn(format!("robot {i}"), robot_cmd(i)) {
+            Ok(p) => parties.push(p),
+            Err(e) => {
+                stop_all(&mut parties, Duration::from_secs(3));
+                return Err(e);
+            }
+        }
+    }
+    let began = Instant::now();
+    let mut kills = 0u64;
+    let mut next_kill = soak.and_then(|p| p.kill_every).map(|d| began + d);
+    let result = loop {
+        if stop.load(Ordering::Relaxed) {
+            tracing::warn!("fedaif: stopping on a signal");
+            stop_all(&mut parties, Duration::from_secs(3));
+            let _ = cleanup_dead_nodes();
+            return Ok(ExitCode::from(130));
+        }
+        for p in parties.iter_mut().filter(|p| p.status.is_none()) {
+            match p.child.try_wait() {
+                Ok(status) => p.status = status,
+                Err(e) => {
+                    stop_all(&mut parties, Duration::from_secs(3));
+                    let _ = cleanup_dead_nodes();
+                    return Err(LaunchError::Process {
+                        what: "waiting for a child process".into(),
+                        source: e,
+                    });
+                }
+            }
+        }
+        // A signal to the whole process group stops the children too: report the
+        // signal, not their exits.
+        if stop.load(Ordering::Relaxed) {
+            continue;
+        }
+        let world_done = parties[0].status;
+        if let Some(failed) = parties.iter().find(|p| p.status.is_some_and(|s| !s.success())) {
+            // In a soak, robots still waiting to rejoin when the world ends are stopped, not failed.
+            if !(soak.is_some() && world_done.is_some_and(|s| s.success())) {
+                let died = LaunchError::Died {
+                    name: failed.name.clone(),
+                    pid: failed.child.id(),
+                    status: failed.status.expect("has exited"),
+                };
+                tracing::error!("fedaif: {died}; stopping the others");
+                stop_all(&mut parties, Duration::from_secs(3));
+                let _ = cleanup_dead_nodes();
+                break Err(died);
+            }
+        }
+        if world_done.is_some_and(|s| s.success()) {
+            // The world has ended the run: every robot has been told; give them a
+            // moment to exit, then stop what is left (robots that never rejoined).
+            let grace = Instant::now() + Duration::from_secs(5);
+            while Instant::now() < grace && parties.iter().any(|p| p.status.is_none()) {
+                for p in parties.iter_mut().filter(|p| p.status.is_none()) {
+                    p.status = p.child.try_wait().ok().flatten();
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            stop_all(&mut parties, Duration::from_secs(3));
+            break Ok(ExitCode::SUCCESS);
+        }
+        if let Some(at) = next_kill.filter(|at| Instant::now() >= *at) {
+            let victim = 1
+                + (crate::rng::stream(spec.seed(), kills, 0, 0, crate::rng::Purpose::Faults)
+                    .random_range(0..spec.robots()));
+            let p = &mut parties[victim];
+            if p.status.is_none() {
+                let _ = p.child.kill();
+                let _ = p.child.wait();
+                // The dead robot's ports go before its successor opens its own.
+                if let Err(e) = cleanup_dead_nodes() {
+                    tracing::warn!("fedaif soak: cleaning up after the killed robot: {e}");
+                }
+                kills += 1;
+                tracing::warn!(
+                    "fedaif soak: killed robot {} at {:.1} s (kill {kills}); restarting it",
+                    victim - 1,
+                    began.elapsed().as_secs_f64()
+                );
+                parties[victim] = spawn(format!("robot {}", victim - 1), robot_cmd(victim - 1))?;
+            }
+            next_kill = Some(at + soak.and_then(|p| p.kill_every).expect("scheduled"));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let _ = cleanup_dead_nodes();
+    if soak.is_some() {
+        println!(
+            "soak: {kills} robot(s) killed with SIGKILL and restarted, {:.1} s",
+            began.elapsed().as_secs_f64()
+        );
+    }
+    result
+}
+
+/// Removes a file when dropped (the launcher's specification file, on every exit path).
+struct RemoveOnDrop(PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
