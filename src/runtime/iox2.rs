@@ -124,6 +124,61 @@ type Pub = Publisher<ipc::Service, [u8], ()>;
 type Sub = Subscriber<ipc::Service, [u8], ()>;
 type Factory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>;
 
+/// Open (or create) the publish-subscribe service `fedaif/<run>/<topic>`.
+fn pubsub(
+    node: &Node<ipc::Service>,
+    run: &str,
+    topic: &str,
+    publishers: usize,
+    subscribers: usize,
+    nodes: usize,
+) -> Result<Factory, TransportError> {
+    let sname = format!("fedaif/{run}/{topic}");
+    node.service_builder(&ServiceName::new(&sname).map_err(io("service name"))?)
+        .publish_subscribe::<[u8]>()
+        .payload_alignment(Alignment::new(8).expect("8 is a power of two"))
+        .max_publishers(publishers)
+        .max_subscribers(subscribers)
+        .max_nodes(nodes)
+        .subscriber_max_buffer_size(BUFFER)
+        .history_size(0)
+        .enable_safe_overflow(false)
+        .open_or_create()
+        .map_err(io("opening a publish-subscribe service"))
+}
+
+/// A publisher on `svc` with the given behaviour towards a subscriber that stops reading.
+fn publisher(svc: &Factory, on_full: OnFull) -> Result<Pub, TransportError> {
+    svc.publisher_builder()
+        .initial_max_slice_len(256)
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .set_backpressure_handler(move |i: &BackpressureInfo| match on_full {
+            OnFull::Fail if i.elapsed_time > DELIVERY_TIMEOUT => BackpressureAction::DiscardDataAndFail,
+            OnFull::Skip if i.elapsed_time > SKIP_AFTER => BackpressureAction::DiscardData,
+            _ => BackpressureAction::Retry,
+        })
+        .create()
+        .map_err(io("creating a publisher"))
+}
+
+/// Open (or create) the doorbell event service `fedaif/<run>/bell/<who>`.
+fn bell(
+    node: &Node<ipc::Service>,
+    run: &str,
+    who: &str,
+    team: usize,
+    nodes: usize,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, TransportError> {
+    let sname = format!("fedaif/{run}/bell/{who}");
+    node.service_builder(&ServiceName::new(&sname).map_err(io("service name"))?)
+        .event()
+        .max_notifiers(team + 2 + EXTRA_TAPS)
+        .max_listeners(1)
+        .max_nodes(nodes)
+        .open_or_create()
+        .map_err(io("opening a doorbell service"))
+}
+
 /// One endpoint (the world or a robot) of a team over iceoryx2.
 pub struct Iox2 {
     node: Node<ipc::Service>,
@@ -174,18 +229,7 @@ impl Iox2 {
         let _ = node.wait(Duration::ZERO);
         let nodes = team + 2 + EXTRA_TAPS;
         let service = |topic: &str, publishers: usize, subscribers: usize| {
-            let sname = format!("fedaif/{run}/{topic}");
-            node.service_builder(&ServiceName::new(&sname).map_err(io("service name"))?)
-                .publish_subscribe::<[u8]>()
-                .payload_alignment(Alignment::new(8).expect("8 is a power of two"))
-                .max_publishers(publishers)
-                .max_subscribers(subscribers)
-                .max_nodes(nodes)
-                .subscriber_max_buffer_size(BUFFER)
-                .history_size(0)
-                .enable_safe_overflow(false)
-                .open_or_create()
-                .map_err(io("opening a publish-subscribe service"))
+            pubsub(&node, run, topic, publishers, subscribers, nodes)
         };
         // One control stream per robot: the world's messages to a robot reach it alone.
         let control: Vec<Factory> = match role {
@@ -197,18 +241,7 @@ impl Iox2 {
         };
         let actions = service("actions", team, 1 + EXTRA_TAPS)?;
         let blocks = service("blocks", team + 1 + EXTRA_TAPS, team + 1 + EXTRA_TAPS)?;
-        let publisher = |svc: &Factory| {
-            svc.publisher_builder()
-                .initial_max_slice_len(256)
-                .allocation_strategy(AllocationStrategy::PowerOfTwo)
-                .set_backpressure_handler(move |i: &BackpressureInfo| match on_full {
-                    OnFull::Fail if i.elapsed_time > DELIVERY_TIMEOUT => BackpressureAction::DiscardDataAndFail,
-                    OnFull::Skip if i.elapsed_time > SKIP_AFTER => BackpressureAction::DiscardData,
-                    _ => BackpressureAction::Retry,
-                })
-                .create()
-                .map_err(io("creating a publisher"))
-        };
+        let publisher = |svc: &Factory| publisher(svc, on_full);
         let subscriber = |svc: &Factory| svc.subscriber_builder().create().map_err(io("creating a subscriber"));
         let (publishers, subscribers) = match role {
             // The world publishes blocks too: answers to repair requests from its archive.
@@ -234,16 +267,7 @@ impl Iox2 {
                 vec![(Topic::Blocks, subscriber(&blocks)?)],
             ),
         };
-        let bell_service = |who: &str| {
-            let sname = format!("fedaif/{run}/bell/{who}");
-            node.service_builder(&ServiceName::new(&sname).map_err(io("service name"))?)
-                .event()
-                .max_notifiers(team + 2 + EXTRA_TAPS)
-                .max_listeners(1)
-                .max_nodes(nodes)
-                .open_or_create()
-                .map_err(io("opening a doorbell service"))
-        };
+        let bell_service = |who: &str| bell(&node, run, who, team, nodes);
         let control_publishers = match role {
             Role::World => control.iter().map(publisher).collect::<Result<Vec<_>, _>>()?,
             _ => Vec::new(),

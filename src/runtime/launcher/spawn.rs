@@ -87,10 +87,6 @@ pub(super) fn launch<T: Testbed>(
         Ok(stale) => tracing::info!("fedaif: removed {stale} dead iceoryx2 node(s) left by an earlier run"),
         Err(e) => tracing::warn!("fedaif: cleaning up after earlier crashed runs: {e}"),
     }
-    let exe = std::env::current_exe().map_err(|source| LaunchError::Process {
-        what: "finding this executable to start the world and the robots".into(),
-        source,
-    })?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).map_err(|source| LaunchError::Process {
@@ -98,20 +94,68 @@ pub(super) fn launch<T: Testbed>(
             source,
         })?;
     }
-    // The children read the team from one file: the specification as validated here.
-    let spec_path = std::env::temp_dir().join(format!("fedaif-{run}.spec.json"));
-    let file = SpecFile {
-        testbed: TestbedName::parse(T::NAME)?,
-        spec: serde_json::from_str(&spec.to_json()).expect("a specification is JSON"),
+    let team = Team::write(spec, faults, run)?;
+    let mut parties = team.start(spec.robots(), out, soak)?;
+    let began = Instant::now();
+    let mut soaker = Soaker {
+        plan: soak,
+        kills: 0,
+        next: soak.and_then(|p| p.kill_every).map(|d| began + d),
+        began,
+        seed: spec.seed(),
     };
-    let text = serde_json::to_string(&file).expect("a specification file serializes");
-    std::fs::write(&spec_path, text).map_err(LaunchError::file("writing the team specification", &spec_path))?;
-    let _remove_spec = RemoveOnDrop(spec_path.clone());
-    let spawn = |name: String, mut cmd: Command| -> Result<Party> {
-        // The children stop when the launcher dies, even by SIGKILL (see `die_with_launcher`).
+    let result = supervise(&team, &mut parties, &stop, &mut soaker);
+    let _ = cleanup_dead_nodes();
+    if soak.is_some() && result.is_ok() {
+        println!(
+            "soak: {} robot(s) killed with SIGKILL and restarted, {:.1} s",
+            soaker.kills,
+            began.elapsed().as_secs_f64()
+        );
+    }
+    result
+}
+
+/// What starting a team's processes needs: the executable, the run, the specification
+/// file the children read (removed when this is dropped), the robots' fault options.
+struct Team {
+    exe: PathBuf,
+    run: String,
+    spec_path: PathBuf,
+    fault_args: Vec<String>,
+    _remove_spec: RemoveOnDrop,
+}
+
+impl Team {
+    /// Write the specification file for the children of run `run`.
+    fn write<T: Testbed>(spec: &TeamSpec<T>, faults: &FaultArgs, run: String) -> Result<Self> {
+        let exe = std::env::current_exe().map_err(|source| LaunchError::Process {
+            what: "finding this executable to start the world and the robots".into(),
+            source,
+        })?;
+        // The children read the team from one file: the specification as validated here.
+        let spec_path = std::env::temp_dir().join(format!("fedaif-{run}.spec.json"));
+        let file = SpecFile {
+            testbed: TestbedName::parse(T::NAME)?,
+            spec: serde_json::from_str(&spec.to_json()).expect("a specification is JSON"),
+        };
+        let text = serde_json::to_string(&file).expect("a specification file serializes");
+        std::fs::write(&spec_path, text).map_err(LaunchError::file("writing the team specification", &spec_path))?;
+        Ok(Self {
+            exe,
+            run,
+            _remove_spec: RemoveOnDrop(spec_path.clone()),
+            spec_path,
+            fault_args: faults.to_args(),
+        })
+    }
+
+    /// Start a process; it stops when the launcher dies, even by SIGKILL (see
+    /// [`die_with_launcher`]).
+    fn spawn(&self, name: String, mut cmd: Command) -> Result<Party> {
         cmd.env(LAUNCHED_BY, std::process::id().to_string());
         let child = cmd.spawn().map_err(|source| LaunchError::Process {
-            what: format!("starting {name} from {}", exe.display()),
+            what: format!("starting {name} from {}", self.exe.display()),
             source,
         })?;
         Ok(Party {
@@ -119,58 +163,107 @@ pub(super) fn launch<T: Testbed>(
             child,
             status: None,
         })
-    };
-    let robot_cmd = |i: usize| {
-        let mut robot = Command::new(&exe);
-        robot
-            .arg("robot")
+    }
+
+    fn robot(&self, i: usize) -> Result<Party> {
+        let mut cmd = Command::new(&self.exe);
+        cmd.arg("robot")
             .arg("--run")
-            .arg(&run)
+            .arg(&self.run)
             .arg("--id")
             .arg(i.to_string())
             .arg("--spec")
-            .arg(&spec_path)
-            .args(faults.to_args());
-        robot
-    };
-    let mut parties = Vec::with_capacity(spec.robots() + 1);
-    let mut world = Command::new(&exe);
-    world.arg("world").arg("--run").arg(&run).arg("--spec").arg(&spec_path);
-    if let Some(j) = &out.json {
-        world.arg("--json").arg(j);
+            .arg(&self.spec_path)
+            .args(&self.fault_args);
+        self.spawn(format!("robot {i}"), cmd)
     }
-    if let Some(d) = &out.hdr_log {
-        world.arg("--hdr-log").arg(d);
-    }
-    if let Some(plan) = soak {
-        world.arg("--stop-after").arg(plan.seconds.to_string());
-    }
-    parties.push(spawn("the world".into(), world)?);
-    for i in 0..spec.robots() {
-        match spawn(format!("robot {i}"), robot_cmd(i)) {
-            Ok(p) => parties.push(p),
-            Err(e) => {
-                stop_all(&mut parties, Duration::from_secs(3));
-                return Err(e);
+
+    /// Start the world, then the robots; on a failure, stop what was started.
+    fn start(&self, robots: usize, out: &OutputArgs, soak: Option<SoakPlan>) -> Result<Vec<Party>> {
+        let mut world = Command::new(&self.exe);
+        world
+            .arg("world")
+            .arg("--run")
+            .arg(&self.run)
+            .arg("--spec")
+            .arg(&self.spec_path);
+        if let Some(j) = &out.json {
+            world.arg("--json").arg(j);
+        }
+        if let Some(d) = &out.hdr_log {
+            world.arg("--hdr-log").arg(d);
+        }
+        if let Some(plan) = soak {
+            world.arg("--stop-after").arg(plan.seconds.to_string());
+        }
+        let mut parties = Vec::with_capacity(robots + 1);
+        parties.push(self.spawn("the world".into(), world)?);
+        for i in 0..robots {
+            match self.robot(i) {
+                Ok(p) => parties.push(p),
+                Err(e) => {
+                    stop_all(&mut parties, Duration::from_secs(3));
+                    return Err(e);
+                }
             }
         }
+        Ok(parties)
     }
-    let began = Instant::now();
-    let mut kills = 0u64;
-    let mut next_kill = soak.and_then(|p| p.kill_every).map(|d| began + d);
-    let result = loop {
+}
+
+/// A soak's robot killer.
+struct Soaker {
+    plan: Option<SoakPlan>,
+    kills: u64,
+    next: Option<Instant>,
+    began: Instant,
+    seed: u64,
+}
+
+impl Soaker {
+    /// When a kill is due, SIGKILL a robot (chosen by the seed) and start it again.
+    fn tick(&mut self, team: &Team, parties: &mut [Party]) -> Result<()> {
+        let Some(at) = self.next.filter(|at| Instant::now() >= *at) else {
+            return Ok(());
+        };
+        let robots = parties.len() - 1;
+        let victim =
+            1 + crate::rng::stream(self.seed, self.kills, 0, 0, crate::rng::Purpose::Faults).random_range(0..robots);
+        let p = &mut parties[victim];
+        if p.status.is_none() {
+            let _ = p.child.kill();
+            let _ = p.child.wait();
+            // The dead robot's ports go before its successor opens its own.
+            if let Err(e) = cleanup_dead_nodes() {
+                tracing::warn!("fedaif soak: cleaning up after the killed robot: {e}");
+            }
+            self.kills += 1;
+            tracing::warn!(
+                "fedaif soak: killed robot {} at {:.1} s (kill {}); restarting it",
+                victim - 1,
+                self.began.elapsed().as_secs_f64(),
+                self.kills
+            );
+            parties[victim] = team.robot(victim - 1)?;
+        }
+        self.next = Some(at + self.plan.and_then(|p| p.kill_every).expect("scheduled"));
+        Ok(())
+    }
+}
+
+/// Watch the team until the world ends the run, a process fails, or a signal comes.
+fn supervise(team: &Team, parties: &mut [Party], stop: &AtomicBool, soaker: &mut Soaker) -> Result<ExitCode> {
+    loop {
         if stop.load(Ordering::Relaxed) {
             tracing::warn!("fedaif: stopping on a signal");
-            stop_all(&mut parties, Duration::from_secs(3));
-            let _ = cleanup_dead_nodes();
+            stop_all(parties, Duration::from_secs(3));
             return Ok(ExitCode::from(130));
         }
         for p in parties.iter_mut().filter(|p| p.status.is_none()) {
             match p.child.try_wait() {
                 Ok(status) => p.status = status,
                 Err(e) => {
-                    stop_all(&mut parties, Duration::from_secs(3));
-                    let _ = cleanup_dead_nodes();
+                    stop_all(parties, Duration::from_secs(3));
                     return Err(LaunchError::Process {
                         what: "waiting for a child process".into(),
                         source: e,
@@ -186,16 +279,15 @@ pub(super) fn launch<T: Testbed>(
         let world_done = parties[0].status;
         if let Some(failed) = parties.iter().find(|p| p.status.is_some_and(|s| !s.success())) {
             // In a soak, robots still waiting to rejoin when the world ends are stopped, not failed.
-            if !(soak.is_some() && world_done.is_some_and(|s| s.success())) {
+            if !(soaker.plan.is_some() && world_done.is_some_and(|s| s.success())) {
                 let died = LaunchError::Died {
                     name: failed.name.clone(),
                     pid: failed.child.id(),
                     status: failed.status.expect("has exited"),
                 };
                 tracing::error!("fedaif: {died}; stopping the others");
-                stop_all(&mut parties, Duration::from_secs(3));
-                let _ = cleanup_dead_nodes();
-                break Err(died);
+                stop_all(parties, Duration::from_secs(3));
+                return Err(died);
             }
         }
         if world_done.is_some_and(|s| s.success()) {
@@ -208,41 +300,12 @@ pub(super) fn launch<T: Testbed>(
                 }
                 std::thread::sleep(Duration::from_millis(10));
             }
-            stop_all(&mut parties, Duration::from_secs(3));
-            break Ok(ExitCode::SUCCESS);
+            stop_all(parties, Duration::from_secs(3));
+            return Ok(ExitCode::SUCCESS);
         }
-        if let Some(at) = next_kill.filter(|at| Instant::now() >= *at) {
-            let victim = 1
-                + (crate::rng::stream(spec.seed(), kills, 0, 0, crate::rng::Purpose::Faults)
-                    .random_range(0..spec.robots()));
-            let p = &mut parties[victim];
-            if p.status.is_none() {
-                let _ = p.child.kill();
-                let _ = p.child.wait();
-                // The dead robot's ports go before its successor opens its own.
-                if let Err(e) = cleanup_dead_nodes() {
-                    tracing::warn!("fedaif soak: cleaning up after the killed robot: {e}");
-                }
-                kills += 1;
-                tracing::warn!(
-                    "fedaif soak: killed robot {} at {:.1} s (kill {kills}); restarting it",
-                    victim - 1,
-                    began.elapsed().as_secs_f64()
-                );
-                parties[victim] = spawn(format!("robot {}", victim - 1), robot_cmd(victim - 1))?;
-            }
-            next_kill = Some(at + soak.and_then(|p| p.kill_every).expect("scheduled"));
-        }
+        soaker.tick(team, parties)?;
         std::thread::sleep(Duration::from_millis(20));
-    };
-    let _ = cleanup_dead_nodes();
-    if soak.is_some() {
-        println!(
-            "soak: {kills} robot(s) killed with SIGKILL and restarted, {:.1} s",
-            began.elapsed().as_secs_f64()
-        );
     }
-    result
 }
 
 /// Removes a file when dropped (the launcher's specification file, on every exit path).

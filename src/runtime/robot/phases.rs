@@ -132,8 +132,21 @@ impl<T: Testbed> Robot<'_, T> {
             }
         }
         done.t_recv_ns = monotonic_ns();
+        let received = self.gather(round, &before);
+        self.check_proper();
+        let c = self.agent.plan(&received);
+        if coordinated {
+            self.publish_anticipated(t, round, &rs.order, &c.message, done)?;
+        }
+        Ok(())
+    }
+
+    /// The anticipated messages of the predecessors `before` that arrived, each checked
+    /// by the plan codec; the exact sum enumerates the received plans pooled, so a
+    /// message that would take it past the limits is used without its epistemic part.
+    fn gather(&mut self, round: u32, before: &[u16]) -> Vec<AnticipatedMessage<PlanOf<T>>> {
         let mut received: Vec<AnticipatedMessage<PlanOf<T>>> = Vec::with_capacity(before.len());
-        for &s in &before {
+        for &s in before {
             let Some(mut m) = self.received(round, s) else { continue };
             // The exact sum enumerates the received plans pooled: a message that would
             // take it past the limits is used without its epistemic part.
@@ -153,44 +166,54 @@ impl<T: Testbed> Robot<'_, T> {
             }
             received.push(m);
         }
-        self.check_proper();
-        let c = self.agent.plan(&received);
-        if coordinated {
-            // Only the next robot in the order acts on the anticipated message now (the
-            // later ones find it when their own predecessor wakes them): the first piece
-            // wakes no one, the second wakes the successor.
-            let next: Vec<Addressee> = rs
-                .order
-                .iter()
-                .skip_while(|&&r| r != id)
-                .nth(1)
-                .map(|&r| Addressee::Robot(usize::from(r)))
-                .into_iter()
-                .collect();
-            let (mut idx, mut val) = (Vec::new(), Vec::new());
-            let kind = match &c.message.epistemic {
-                Some(e) => self
-                    .agent
-                    .member
-                    .family()
-                    .encode_epistemic(e, &mut idx, &mut val)
-                    .map_err(|e| RuntimeError::Plan(self.id, e))?,
-                None => BlockKind::Anticipated,
-            };
-            let meta = self.meta(kind, id, round);
-            publish_block(
-                t,
-                Some(&[]),
-                &meta,
-                Entries::Pairs(&idx, &val),
-                &mut self.inbox.counters,
-            )?;
-            let empty = SparseVec::new();
-            let res = c.message.resource.as_ref().unwrap_or(&empty);
-            done.t_send_ns = monotonic_ns();
-            let meta = self.meta(BlockKind::ResourceChange, id, round);
-            publish_block(t, Some(&next), &meta, Entries::Sparse(res), &mut self.inbox.counters)?;
-        }
+        received
+    }
+
+    /// Publish this robot's anticipated message: the epistemic block (waking no one),
+    /// then the resource block (waking only the next robot in the order, which acts on
+    /// it now; the later ones find it when their own predecessor wakes them).
+    fn publish_anticipated(
+        &mut self,
+        t: &mut dyn Transport,
+        round: u32,
+        order: &[u16],
+        msg: &AnticipatedMessage<PlanOf<T>>,
+        done: &mut RoundDone,
+    ) -> Result<(), RuntimeError> {
+        let id = self.id as u16;
+        // Only the next robot in the order acts on the anticipated message now (the
+        // later ones find it when their own predecessor wakes them): the first piece
+        // wakes no one, the second wakes the successor.
+        let next: Vec<Addressee> = order
+            .iter()
+            .skip_while(|&&r| r != id)
+            .nth(1)
+            .map(|&r| Addressee::Robot(usize::from(r)))
+            .into_iter()
+            .collect();
+        let (mut idx, mut val) = (Vec::new(), Vec::new());
+        let kind = match &msg.epistemic {
+            Some(e) => self
+                .agent
+                .member
+                .family()
+                .encode_epistemic(e, &mut idx, &mut val)
+                .map_err(|e| RuntimeError::Plan(self.id, e))?,
+            None => BlockKind::Anticipated,
+        };
+        let meta = self.meta(kind, id, round);
+        publish_block(
+            t,
+            Some(&[]),
+            &meta,
+            Entries::Pairs(&idx, &val),
+            &mut self.inbox.counters,
+        )?;
+        let empty = SparseVec::new();
+        let res = msg.resource.as_ref().unwrap_or(&empty);
+        done.t_send_ns = monotonic_ns();
+        let meta = self.meta(BlockKind::ResourceChange, id, round);
+        publish_block(t, Some(&next), &meta, Entries::Sparse(res), &mut self.inbox.counters)?;
         Ok(())
     }
 

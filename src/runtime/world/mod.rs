@@ -241,10 +241,6 @@ fn end_episode<T: Testbed>(
             .collect();
     let first = spec.global_round(e, 0);
     let published_central = world.central(&|robot, local| published.contains(&(first + local, robot as u16)));
-    let digest = id_digest(published.iter().copied());
-    let exact = spec.arm().fusion == Some(crate::fusion::FusionRule::Exact);
-    let family = T::family(spec.config());
-    let dim = family.dim();
     let mut report = EpisodeReport {
         trial: referee.trial(),
         reward: referee.reward(),
@@ -264,7 +260,33 @@ fn end_episode<T: Testbed>(
         ledger_mismatch: Vec::new(),
         improper: Vec::new(),
     };
-    for (r, c) in &byes {
+    check_reports(sv, &byes, end_round, &published, &mut report)?;
+    report.kl = report
+        .final_eta
+        .iter()
+        .map(|eta| T::kl(spec.config(), eta, &report.central))
+        .sum::<f64>()
+        / report.final_eta.len().max(1) as f64;
+    sv.w.snapshots.retain(|k, _| k.0 > end_round);
+    Ok(report)
+}
+
+/// Take each reporting robot's counters and belief snapshot and check them: its ledger
+/// against the published messages (exact fusion), properness, and the deviation from the
+/// centralized posterior of what was published.
+fn check_reports<T: Testbed>(
+    sv: &mut Server<'_, T>,
+    byes: &BTreeMap<u16, Message<T>>,
+    end_round: u32,
+    published: &BTreeSet<(u32, u16)>,
+    report: &mut EpisodeReport,
+) -> Result<(), RuntimeError> {
+    let spec = sv.spec;
+    let digest = id_digest(published.iter().copied());
+    let exact = spec.arm().fusion == Some(crate::fusion::FusionRule::Exact);
+    let family = T::family(spec.config());
+    let dim = family.dim();
+    for (r, c) in byes {
         let Body::Bye(rep) = &c.body else {
             unreachable!("kind checked")
         };
@@ -294,12 +316,5 @@ fn end_episode<T: Testbed>(
         report.reported.push(*r);
         report.final_eta.push(eta);
     }
-    report.kl = report
-        .final_eta
-        .iter()
-        .map(|eta| T::kl(spec.config(), eta, &report.central))
-        .sum::<f64>()
-        / report.final_eta.len().max(1) as f64;
-    sv.w.snapshots.retain(|k, _| k.0 > end_round);
-    Ok(report)
+    Ok(())
 }
