@@ -92,8 +92,11 @@ pub fn config() -> Config {
     c
 }
 
-fn io<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> TransportError + '_ {
-    move |e| TransportError::Io(format!("{what}: {e:?}"))
+fn io<E: std::error::Error + Send + Sync + 'static>(what: &'static str) -> impl FnOnce(E) -> TransportError {
+    move |e| TransportError::Iceoryx2 {
+        what,
+        source: Box::new(e),
+    }
 }
 
 /// Remove what crashed fedaif processes left behind (dead nodes and their services).
@@ -108,14 +111,14 @@ pub fn cleanup_dead_nodes() -> Result<usize, TransportError> {
                 Ok(_) => cleaned += 1,
                 // Another process cleaned it first: nothing left to do.
                 Err(iceoryx2::node::NodeCleanupFailure::ResourcesAlreadyCleanedUp) => {}
-                Err(e) => failure = Some(format!("{e:?}")),
+                Err(e) => failure = Some(e),
             }
         }
         CallbackProgression::Continue
     })
     .map_err(io("listing iceoryx2 nodes"))?;
     match failure {
-        Some(f) => Err(TransportError::Io(format!("removing a dead node's resources: {f}"))),
+        Some(f) => Err(TransportError::Cleanup(f)),
         None => Ok(cleaned),
     }
 }
@@ -395,7 +398,7 @@ impl Iox2 {
     ) -> Result<(), TransportError> {
         if topic == Topic::Control {
             if self.control_publishers.is_empty() {
-                return Err(TransportError::Io("only the world publishes control messages".into()));
+                return Err(TransportError::NotPublisher(Topic::Control));
             }
             for i in 0..self.team {
                 if ring(1 + i) {
@@ -410,7 +413,7 @@ impl Iox2 {
             .iter()
             .find(|(t, _)| *t == topic)
             .map(|(_, p)| p)
-            .ok_or_else(|| TransportError::Io(format!("this endpoint does not publish on {topic:?}")))?;
+            .ok_or(TransportError::NotPublisher(topic))?;
         send_on(publisher, len, fill)?;
         // The endpoints subscribed to the topic: the world (0) and the robots (1..=team).
         let subscribed = match topic {
@@ -443,7 +446,7 @@ impl Transport for Iox2 {
     ) -> Result<(), TransportError> {
         let team = self.team;
         if let Some(Addressee::Robot(i)) = to.iter().find(|a| matches!(a, Addressee::Robot(i) if *i >= team)) {
-            return Err(TransportError::Io(format!("no robot {i} in a team of {team}")));
+            return Err(TransportError::NoSuchRobot { robot: *i, team });
         }
         self.send(topic, len, fill, |k| {
             to.iter().any(|a| match a {
@@ -492,7 +495,7 @@ impl Transport for Iox2 {
                 // A signal (any the iceoryx2 handler catches) interrupts the wait: stop
                 // only if it was a termination request, otherwise keep waiting.
                 Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
-                Err(e) => return Err(TransportError::Io(format!("waiting on the doorbell: {e:?}"))),
+                Err(e) => return Err(io("waiting on the doorbell")(e)),
             }
             self.check_signal()?;
         }

@@ -26,15 +26,35 @@ pub enum TransportError {
     /// The peers are gone (channel closed).
     #[error("the team's transport is closed")]
     Closed,
-    /// A shared-memory or service error, with its description.
-    #[error("transport error: {0}")]
-    Io(String),
+    /// An iceoryx2 operation failed.
+    #[error("transport error: {what}: {source}")]
+    Iceoryx2 {
+        /// What was being done.
+        what: &'static str,
+        /// The iceoryx2 error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// This endpoint does not publish on the topic.
+    #[error("this endpoint does not publish on {0:?}")]
+    NotPublisher(Topic),
+    /// An addressee is not on the team.
+    #[error("no robot {robot} in a team of {team}")]
+    NoSuchRobot {
+        /// The addressee.
+        robot: usize,
+        /// The team size.
+        team: usize,
+    },
     /// The process was asked to stop (SIGINT or SIGTERM).
     #[error("interrupted by a signal")]
     Interrupted,
     /// The message could not be written (its encoder refused it); nothing was sent.
     #[error("encoding {0}; nothing was sent")]
     Encode(String),
+    /// Removing a dead node's resources failed.
+    #[error("removing a dead node's resources: {0}")]
+    Cleanup(#[source] iceoryx2::node::NodeCleanupFailure),
 }
 
 /// Writes a message in place (every byte); an error drops the message unsent.
