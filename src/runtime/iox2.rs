@@ -182,6 +182,43 @@ fn bell(
         .map_err(io("opening a doorbell service"))
 }
 
+/// The publishers and subscribers of an endpoint of `role`.
+#[allow(clippy::type_complexity)]
+fn ports(
+    role: Role,
+    control: &[Factory],
+    actions: &Factory,
+    blocks: &Factory,
+    on_full: OnFull,
+) -> Result<(Vec<(Topic, Pub)>, Vec<(Topic, Sub)>), TransportError> {
+    let publisher = |svc: &Factory| publisher(svc, on_full);
+    let subscriber = |svc: &Factory| svc.subscriber_builder().create().map_err(io("creating a subscriber"));
+    Ok(match role {
+        // The world publishes blocks too: answers to repair requests from its archive.
+        Role::World => (
+            vec![(Topic::Blocks, publisher(blocks)?)],
+            vec![
+                (Topic::Actions, subscriber(actions)?),
+                (Topic::Blocks, subscriber(blocks)?),
+            ],
+        ),
+        Role::Robot(_) => (
+            vec![
+                (Topic::Actions, publisher(actions)?),
+                (Topic::Blocks, publisher(blocks)?),
+            ],
+            vec![
+                (Topic::Control, subscriber(&control[0])?),
+                (Topic::Blocks, subscriber(blocks)?),
+            ],
+        ),
+        Role::Tap(_) => (
+            vec![(Topic::Blocks, publisher(blocks)?)],
+            vec![(Topic::Blocks, subscriber(blocks)?)],
+        ),
+    })
+}
+
 /// One endpoint (the world or a robot) of a team over iceoryx2.
 pub struct Iox2 {
     node: Node<ipc::Service>,
@@ -244,32 +281,8 @@ impl Iox2 {
         };
         let actions = service("actions", team, 1 + EXTRA_TAPS)?;
         let blocks = service("blocks", team + 1 + EXTRA_TAPS, team + 1 + EXTRA_TAPS)?;
+        let (publishers, subscribers) = ports(role, &control, &actions, &blocks, on_full)?;
         let publisher = |svc: &Factory| publisher(svc, on_full);
-        let subscriber = |svc: &Factory| svc.subscriber_builder().create().map_err(io("creating a subscriber"));
-        let (publishers, subscribers) = match role {
-            // The world publishes blocks too: answers to repair requests from its archive.
-            Role::World => (
-                vec![(Topic::Blocks, publisher(&blocks)?)],
-                vec![
-                    (Topic::Actions, subscriber(&actions)?),
-                    (Topic::Blocks, subscriber(&blocks)?),
-                ],
-            ),
-            Role::Robot(_) => (
-                vec![
-                    (Topic::Actions, publisher(&actions)?),
-                    (Topic::Blocks, publisher(&blocks)?),
-                ],
-                vec![
-                    (Topic::Control, subscriber(&control[0])?),
-                    (Topic::Blocks, subscriber(&blocks)?),
-                ],
-            ),
-            Role::Tap(_) => (
-                vec![(Topic::Blocks, publisher(&blocks)?)],
-                vec![(Topic::Blocks, subscriber(&blocks)?)],
-            ),
-        };
         let bell_service = |who: &str| bell(&node, run, who, team, nodes);
         let control_publishers = match role {
             Role::World => control.iter().map(publisher).collect::<Result<Vec<_>, _>>()?,
