@@ -108,10 +108,7 @@ struct Team<'a, T: Testbed> {
     trace: &'a mut dyn FnMut(&RoundTrace<T::Action>),
 }
 
-impl<T: Testbed> Parties<T> for Team<'_, T>
-where
-    PlanOf<T>: PlanEntries,
-{
+impl<T: Testbed> Parties<T> for Team<'_, T> {
     type Error = std::convert::Infallible;
 
     fn start(&mut self, referee: &Referee<T>, info: &RoundInfo) -> Result<(), Self::Error> {
@@ -205,10 +202,7 @@ where
 }
 
 /// Run trial `trial` of `arm` under `seed` and return its metrics.
-pub fn run_trial<T: Testbed>(cfg: &T::Config, seed: u64, trial: u64, arm: &Arm) -> TrialMetrics
-where
-    PlanOf<T>: PlanEntries,
-{
+pub fn run_trial<T: Testbed>(cfg: &T::Config, seed: u64, trial: u64, arm: &Arm) -> TrialMetrics {
     run_trial_traced::<T>(cfg, seed, trial, arm, &mut |_| {})
 }
 
@@ -219,10 +213,7 @@ pub fn run_trial_traced<T: Testbed>(
     trial: u64,
     arm: &Arm,
     trace: &mut dyn FnMut(&RoundTrace<T::Action>),
-) -> TrialMetrics
-where
-    PlanOf<T>: PlanEntries,
-{
+) -> TrialMetrics {
     let mut referee = Referee::<T>::new(cfg, seed, trial);
     let n = T::robots(cfg);
     let agents = (0..n)

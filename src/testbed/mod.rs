@@ -18,6 +18,7 @@ pub mod rocksample;
 
 use crate::family::SparseVec;
 use crate::plan::{Candidate, Coordinated, PlanCodec};
+use crate::round::inproc::PlanEntries;
 use crate::wire::Schema;
 
 /// Why a field read from another process, or a configuration, was refused.
@@ -121,8 +122,9 @@ pub struct Outcome<O> {
 pub trait Testbed: Sized + Send + Sync + 'static {
     /// Name on the command line and in reports.
     const NAME: &'static str;
-    /// The conjugate family of the shared belief.
-    type Family: Coordinated + PlanCodec + Send + Sync;
+    /// The conjugate family of the shared belief (its plans count their wire entries, so
+    /// that the in-process experiment, [`crate::round::run_trial`], runs for every testbed).
+    type Family: Coordinated<Plan: PlanEntries> + PlanCodec + Send + Sync;
     /// The instance's parameters (validated by [`Testbed::validate`]).
     type Config: Clone + std::fmt::Debug + PartialEq + serde::Serialize + serde::de::DeserializeOwned + Send + Sync;
     /// The world (truth, dynamics, data log).

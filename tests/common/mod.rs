@@ -41,3 +41,172 @@ pub fn rs_spec(
     })
     .expect("a valid specification")
 }
+
+/// Run `f` on a thread of its own and return its result; fail (panic) if it takes longer
+/// than `limit`, so that a wedged run fails the test instead of hanging it. A panic in
+/// `f` is passed on. (The parties of a team all stop on their own phase timeouts; this is
+/// the outer guard.)
+#[allow(dead_code)]
+pub fn with_deadline<R: Send + 'static>(limit: Duration, what: &str, f: impl FnOnce() -> R + Send + 'static) -> R {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let handle = std::thread::spawn(move || {
+        let _ = tx.send(f());
+    });
+    match rx.recv_timeout(limit) {
+        Ok(r) => {
+            handle.join().expect("finished");
+            r
+        }
+        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => panic!("{what} did not finish within {limit:?}"),
+        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => match handle.join() {
+            Err(panic) => std::panic::resume_unwind(panic),
+            Ok(()) => unreachable!("the thread sends before it ends"),
+        },
+    }
+}
+
+/// What every party of an in-process team run returned.
+#[allow(dead_code)]
+pub struct TeamRun {
+    /// The world's report, or why it failed.
+    pub world: Result<fedaif::runtime::WorldReport, fedaif::runtime::RuntimeError>,
+    /// Each robot's counters, or why it failed.
+    pub robots: Vec<Result<fedaif::runtime::RobotCounters, fedaif::runtime::RuntimeError>>,
+    /// What the intruder's action returned, if it ran.
+    pub intruder: Option<usize>,
+}
+
+#[allow(dead_code)]
+impl TeamRun {
+    /// The world's report, after checking that every party succeeded.
+    pub fn report(self) -> fedaif::runtime::WorldReport {
+        for (i, r) in self.robots.iter().enumerate() {
+            if let Err(e) = r {
+                panic!("robot {i} failed: {e}");
+            }
+        }
+        self.world.unwrap_or_else(|e| panic!("the world failed: {e}"))
+    }
+}
+
+/// What an intruder does, on its own endpoint; returns a count for the test.
+#[allow(dead_code)]
+pub type IntruderAct = Box<dyn FnOnce(&mut fedaif::runtime::InProc) -> usize + Send>;
+
+/// An intruder: one more endpoint on a team's in-process transport, subscribed to
+/// `topics`, that acts once at a fixed point of the run: just before the world sends
+/// the first round start of global round `round` (so before any robot acts in it). Its
+/// action runs on the world's thread, on the intruder's own endpoint (what it publishes
+/// comes from that endpoint, not from the world), and returns a count for the test.
+#[allow(dead_code)]
+pub struct Intrusion {
+    /// The topics the intruder's endpoint receives.
+    pub topics: Vec<fedaif::runtime::Topic>,
+    /// The global round before whose start it acts.
+    pub round: u32,
+    /// What it does.
+    pub act: IntruderAct,
+}
+
+/// The world's endpoint, which lets the intruder act before the round start it waits for.
+struct Hooked {
+    inner: fedaif::runtime::InProc,
+    hook: Option<(u32, fedaif::runtime::InProc, IntruderAct)>,
+    fired: Option<usize>,
+}
+
+impl fedaif::runtime::Transport for Hooked {
+    fn publish(
+        &mut self,
+        topic: fedaif::runtime::Topic,
+        len: usize,
+        fill: &mut fedaif::runtime::transport::Fill<'_>,
+    ) -> Result<(), fedaif::runtime::TransportError> {
+        self.inner.publish(topic, len, fill)
+    }
+
+    fn publish_to(
+        &mut self,
+        topic: fedaif::runtime::Topic,
+        to: &[fedaif::runtime::Addressee],
+        len: usize,
+        fill: &mut fedaif::runtime::transport::Fill<'_>,
+    ) -> Result<(), fedaif::runtime::TransportError> {
+        let mut buf = vec![0u8; len];
+        fill(&mut buf)?;
+        let round_start = fedaif::runtime::protocol::Kind::RoundStart as u8;
+        if topic == fedaif::runtime::Topic::Control
+            && buf.len() >= fedaif::runtime::protocol::HEADER_LEN
+            && buf[6] == round_start
+            && self
+                .hook
+                .as_ref()
+                .is_some_and(|h| u32::from_le_bytes(buf[12..16].try_into().expect("four bytes")) >= h.0)
+        {
+            let (_, mut end, act) = self.hook.take().expect("checked");
+            self.fired = Some(act(&mut end));
+        }
+        self.inner.publish_to(topic, to, len, &mut |b| {
+            b.copy_from_slice(&buf);
+            Ok(())
+        })
+    }
+
+    fn poll(
+        &mut self,
+        timeout: Duration,
+        on: &mut dyn FnMut(fedaif::runtime::Topic, &[u8]),
+    ) -> Result<usize, fedaif::runtime::TransportError> {
+        self.inner.poll(timeout, on)
+    }
+}
+
+/// Run the team `spec` over [`fedaif::runtime::InProc`], one thread per party (endpoint 0
+/// the world on Actions and Blocks, endpoint i + 1 robot i on Control and Blocks, and the
+/// intruder's endpoint last, if there is one), inside [`with_deadline`]`(limit)`.
+#[allow(dead_code)]
+pub fn run_inproc<T: fedaif::testbed::Testbed>(
+    spec: &fedaif::runtime::TeamSpec<T>,
+    intruder: Option<Intrusion>,
+    limit: Duration,
+) -> TeamRun {
+    use fedaif::runtime::{InProc, Topic, run_robot, run_world};
+
+    // (`TeamSpec<T>: Clone` needs `T: Clone`; the settings clone for every testbed.)
+    let spec = fedaif::runtime::TeamSpec::<T>::new(spec.settings().clone()).expect("a valid specification");
+    with_deadline(limit, "the in-process team", move || {
+        let mut subs = vec![vec![Topic::Actions, Topic::Blocks]];
+        subs.extend((0..spec.robots()).map(|_| vec![Topic::Control, Topic::Blocks]));
+        if let Some(i) = &intruder {
+            subs.push(i.topics.clone());
+        }
+        let mut ends = InProc::team(&subs);
+        let hook = intruder.map(|i| (i.round, ends.pop().expect("the intruder's endpoint"), i.act));
+        let robots: Vec<InProc> = ends.drain(1..).collect();
+        let mut world_end = Hooked {
+            inner: ends.pop().expect("the world's endpoint"),
+            hook,
+            fired: None,
+        };
+        let spec = &spec;
+        std::thread::scope(|s| {
+            let handles: Vec<_> = robots
+                .into_iter()
+                .enumerate()
+                .map(|(i, mut t)| s.spawn(move || run_robot(&mut t, spec, i)))
+                .collect();
+            let world = run_world(&mut world_end, spec);
+            // A panicking robot is passed on once every robot has stopped.
+            let robots: Vec<_> = handles.into_iter().map(|h| h.join()).collect();
+            let robots = robots
+                .into_iter()
+                .map(|r| r.unwrap_or_else(|p| std::panic::resume_unwind(p)))
+                .collect();
+            TeamRun {
+                world,
+                robots,
+                intruder: world_end.fired,
+            }
+        })
+    })
+}
