@@ -187,19 +187,20 @@ fn a_team_of_70_robots_equals_the_in_process_experiment() {
 
 /// 70 robots on RS(11, 11) share 11 start cells, and many plan readings of the same
 /// rocks: the pooled anticipated messages at a robot pass the plan limits
-/// (`PlanLimits::max_support`), so the robot process plans without their epistemic
-/// part (and counts each as rejected), while the in-process experiment pools them all
-/// (and enumerates an exponential sum). The two runs differ.
+/// (`PlanLimits::max_support`). Every driver then plans without the epistemic part of
+/// the message that passes them (the agent applies the bound, in-process and in a
+/// robot process alike), so the two runs are still equal, and neither enumerates an
+/// exponential sum.
 #[test]
-#[ignore = "finding: the robot runtime drops pooled anticipated plans past PlanLimits (phases.rs within_limits) \
-            but the in-process experiment (round::inproc) does not, so a large CF-CP-exact team differs from \
-            run_trial_traced (and the in-process run is exponential: about a minute here)"]
 fn a_team_whose_pooled_plans_pass_the_limits_equals_the_in_process_experiment() {
     let mut config = RsConfig::new(11, 11, 70);
     config.horizon = 10;
     let spec = &Spec::new(settings(config, "CF-CP-exact", 1)).unwrap();
     let report = common::run_inproc::<RockSample>(spec, None, Duration::from_secs(300)).report();
-    eprintln!("plans refused for the limits: {}", report.resilience.robots.rejected);
+    assert!(
+        report.resilience.robots.rejected > 0,
+        "the pooled plans passed the limits somewhere (else this tests nothing)"
+    );
     assert_equals_in_process(spec, &report);
 }
 
@@ -249,17 +250,22 @@ fn finite_block(dim: u32) -> BlockMeta {
 }
 
 /// Encode `plan`'s epistemic part as the robot does (plan codec, then the wire encoder
-/// into a buffer of exactly the block's length); the block, or the encoder's refusal.
+/// into a buffer of exactly the block's length); the block, or the refusal of the codec
+/// or of the wire encoder.
 fn encode_plan<F: PlanCodec>(
     family: &F,
     plan: &Epistemic<F::Plan>,
     meta: impl Fn(BlockKind) -> BlockMeta,
-) -> Result<Vec<u8>, wire::WireError> {
+) -> Result<Vec<u8>, String> {
     let (mut idx, mut val) = (Vec::new(), Vec::new());
-    let kind = family.encode_epistemic(plan, &mut idx, &mut val);
+    let kind = family
+        .encode_epistemic(plan, &mut idx, &mut val)
+        .map_err(|e| e.to_string())?;
     let meta = meta(kind);
     let mut buf = vec![0u8; wire::block_len(idx.len(), meta.encoding)];
-    wire::encode_entries_into(&mut buf, &meta, &idx, &val).map(|_| buf)
+    wire::encode_entries_into(&mut buf, &meta, &idx, &val)
+        .map(|_| buf)
+        .map_err(|e| e.to_string())
 }
 
 /// A plan reading an unknown whose index does not fit `u16` (70000), or one past the
@@ -298,12 +304,10 @@ fn a_plan_index_past_the_unknowns_is_refused_not_truncated() {
     assert!(r.is_err(), "a visit of context 70000 was encoded");
 }
 
-/// The same with a family of 65536 unknowns, the most the wire allows: the plan codec
-/// saturates an index that does not fit `u16` to 65535, which is then a valid unknown,
-/// so a reading of unknown 70000 is sent as a reading of unknown 65535.
+/// The same with a family of 65536 unknowns, the most the wire allows: an index that
+/// does not fit `u16` (70000) must be refused by the plan codec, not saturated to 65535,
+/// which would then be a valid unknown.
 #[test]
-#[ignore = "finding: PlanCodec::encode_epistemic saturates an index past u16 to 65535 instead of refusing it; \
-            with 65536 unknowns (wire::MAX_DIM) that is a valid unknown and the block encodes"]
 fn a_plan_index_past_u16_is_refused_with_the_most_unknowns_the_wire_allows() {
     let unknowns = wire::MAX_DIM as usize;
     let f = Finite::binary(unknowns).unwrap();

@@ -4,7 +4,7 @@
 use crate::experiment::{Arm, Planning};
 use crate::family::{ConjugateFamily, SparseVec};
 use crate::fusion::{Admission, FusionRule, IncrementId, Ledger, LedgerError};
-use crate::plan::{AnticipatedMessage, Commitment, PlanConfig, commit};
+use crate::plan::{AnticipatedMessage, Commitment, PlanCodec, PlanConfig, PlanLimits, commit};
 use crate::testbed::{LocalView, RobotModel, Testbed};
 
 /// The plan type of a testbed's family.
@@ -47,6 +47,7 @@ pub struct Member<T: Testbed> {
     round: u32,
     delta: Vec<(u32, f64)>,
     used: Vec<(u32, f64)>,
+    refused_plans: u64,
 }
 
 impl<T: Testbed> Member<T> {
@@ -67,7 +68,14 @@ impl<T: Testbed> Member<T> {
             round: 0,
             delta: Vec::new(),
             used: Vec::new(),
+            refused_plans: 0,
         }
+    }
+
+    /// Received plans used without their epistemic part since the last call, because
+    /// the round's plans pooled would have taken the exact sum past [`PlanLimits`].
+    pub fn take_refused_plans(&mut self) -> u64 {
+        std::mem::take(&mut self.refused_plans)
     }
 
     /// The robot's id.
@@ -192,6 +200,38 @@ impl<T: Testbed> Member<T> {
     }
 }
 
+/// The received messages with every message whose plan would take the round's plans,
+/// pooled, past [`PlanLimits`] kept without its epistemic part (the exact sum of Theorem
+/// 1(c) enumerates the pooled plans; every driver applies the same bound, so the
+/// in-process experiment and a team of processes decide alike). `None` when all pass,
+/// with the number dropped.
+#[allow(clippy::type_complexity)]
+fn within_limits<F: PlanCodec>(
+    family: &F,
+    received: &[AnticipatedMessage<F::Plan>],
+) -> (Option<Vec<AnticipatedMessage<F::Plan>>>, u64) {
+    let limits = PlanLimits::default();
+    let all: Vec<_> = received.iter().filter_map(|m| m.epistemic.as_ref()).collect();
+    if family.check_pooled(&all, &limits).is_ok() {
+        return (None, 0);
+    }
+    let mut kept: Vec<AnticipatedMessage<F::Plan>> = Vec::with_capacity(received.len());
+    let mut refused = 0;
+    for m in received {
+        let mut m = m.clone();
+        if let Some(e) = &m.epistemic {
+            let mut pooled: Vec<_> = kept.iter().filter_map(|k| k.epistemic.as_ref()).collect();
+            pooled.push(e);
+            if family.check_pooled(&pooled, &limits).is_err() {
+                m.epistemic = None;
+                refused += 1;
+            }
+        }
+        kept.push(m);
+    }
+    (Some(kept), refused)
+}
+
 /// A robot as an agent of Algorithm 1: its generic state and its testbed model.
 #[derive(Debug, Clone)]
 pub struct Agent<T: Testbed> {
@@ -228,9 +268,12 @@ impl<T: Testbed> Agent<T> {
             Planning::Naive => (&[][..], &m.naive),
             Planning::Coordinated(pcfg) => (received, pcfg),
         };
+        let (bounded, refused) = within_limits(&m.family, received);
+        let received = bounded.as_deref().unwrap_or(received);
         let model = &self.model;
         let rollouts = |eta: &[f64], rho: &[f64]| model.candidates(t0, eta, rho);
         let c = commit(&m.family, &m.eta, &m.rho, m.id, m.round, &rollouts, received, cfg);
+        self.member.refused_plans += refused;
         self.model.adopt(c.candidate.policy, t0);
         c
     }

@@ -132,41 +132,16 @@ impl<T: Testbed> Robot<'_, T> {
             }
         }
         done.t_recv_ns = monotonic_ns();
-        let received = self.gather(round, &before);
+        let received: Vec<AnticipatedMessage<PlanOf<T>>> =
+            before.iter().filter_map(|&s| self.received(round, s)).collect();
         self.check_proper();
         let c = self.agent.plan(&received);
+        // Plans refused for the pooled limits (the same rule as in-process).
+        self.inbox.counters.rejected += self.agent.member.take_refused_plans();
         if coordinated {
             self.publish_anticipated(t, round, &rs.order, &c.message, done)?;
         }
         Ok(())
-    }
-
-    /// The anticipated messages of the predecessors `before` that arrived, each checked
-    /// by the plan codec; the exact sum enumerates the received plans pooled, so a
-    /// message that would take it past the limits is used without its epistemic part.
-    fn gather(&mut self, round: u32, before: &[u16]) -> Vec<AnticipatedMessage<PlanOf<T>>> {
-        let mut received: Vec<AnticipatedMessage<PlanOf<T>>> = Vec::with_capacity(before.len());
-        for &s in before {
-            let Some(mut m) = self.received(round, s) else { continue };
-            // The exact sum enumerates the received plans pooled: a message that would
-            // take it past the limits is used without its epistemic part.
-            let mut pooled: Vec<_> = received.iter().filter_map(|r| r.epistemic.as_ref()).collect();
-            if let Some(e) = &m.epistemic {
-                pooled.push(e);
-                if self
-                    .agent
-                    .member
-                    .family()
-                    .check_pooled(&pooled, &Default::default())
-                    .is_err()
-                {
-                    self.inbox.counters.rejected += 1;
-                    m.epistemic = None;
-                }
-            }
-            received.push(m);
-        }
-        received
     }
 
     /// Publish this robot's anticipated message: the epistemic block (waking no one),
