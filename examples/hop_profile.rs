@@ -39,7 +39,7 @@ fn send(t: &mut Iox2, sender: u16, round: u32, idx: &[u16], val: &[f64]) {
         &mut |buf| {
             wire::encode_entries_into(buf, &m, idx, val)
                 .map(drop)
-                .map_err(|e| TransportError::Encode(e.to_string()))
+                .map_err(|e| TransportError::Encode(Box::new(e)))
         },
     )
     .expect("publish");

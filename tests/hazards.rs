@@ -339,7 +339,7 @@ fn an_encoding_error_sends_nothing() {
     for topic in [Topic::Blocks, Topic::Control, Topic::Actions] {
         let e = world.publish(topic, 64, &mut { refuse }).unwrap_err();
         assert!(
-            matches!(&e, TransportError::Encode(m) if m == "refused by the test"),
+            matches!(&e, TransportError::Encode(m) if m.to_string() == "refused by the test"),
             "{e}"
         );
         let e = world
@@ -356,7 +356,7 @@ fn an_encoding_error_sends_nothing() {
         .publish(Topic::Blocks, len, &mut |buf| {
             wire::encode_entries_into(buf, &meta, &[8], &[0.9])
                 .map(|_| ())
-                .map_err(|e| TransportError::Encode(e.to_string()))
+                .map_err(|e| TransportError::Encode(Box::new(e)))
         })
         .unwrap_err();
     assert!(matches!(e, TransportError::Encode(_)), "{e}");

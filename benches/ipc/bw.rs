@@ -89,7 +89,7 @@ fn fedaif(p: BwParams) -> Result<()> {
                 t.publish(Topic::Blocks, len, &mut |buf| {
                     wire::encode_entries_into(buf, &m, &idx, &val)
                         .map(drop)
-                        .map_err(|e| TransportError::Encode(e.to_string()))
+                        .map_err(|e| TransportError::Encode(Box::new(e)))
                 })?;
                 sent += 1;
                 if sent % 32 == 0 {
@@ -102,7 +102,7 @@ fn fedaif(p: BwParams) -> Result<()> {
         t.publish(Topic::Blocks, wire::block_len(1, common::ENCODING), &mut |buf| {
             wire::encode_entries_into(buf, &m, &idx, &val)
                 .map(drop)
-                .map_err(|e| TransportError::Encode(e.to_string()))
+                .map_err(|e| TransportError::Encode(Box::new(e)))
         })?;
         fedaif_linger(&mut t, 1);
         common::write_result(&p.out, &BwResult::default())

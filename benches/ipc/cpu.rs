@@ -63,7 +63,7 @@ pub fn run(p: CpuParams) -> Result<()> {
             t.publish(Topic::Blocks, len, &mut |buf| {
                 wire::encode_entries_into(buf, &m, &idx, &val)
                     .map(drop)
-                    .map_err(|e| TransportError::Encode(e.to_string()))
+                    .map_err(|e| TransportError::Encode(Box::new(e)))
             })?;
             std::thread::sleep(period);
             t.poll(Duration::ZERO, &mut |_, _| {})?;

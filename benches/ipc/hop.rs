@@ -147,7 +147,7 @@ pub fn fedaif_send_to(
     let mut fill = |buf: &mut [u8]| {
         wire::encode_entries_into(buf, &m, idx, val)
             .map(drop)
-            .map_err(|e| TransportError::Encode(e.to_string()))
+            .map_err(|e| TransportError::Encode(Box::new(e)))
     };
     if to.is_empty() {
         t.publish(Topic::Blocks, len, &mut fill)?;

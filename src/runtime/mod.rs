@@ -34,9 +34,14 @@ pub enum RuntimeError {
     /// The transport failed.
     #[error(transparent)]
     Transport(#[from] TransportError),
-    /// A party did not answer in time.
-    #[error("timed out: {0}")]
-    Timeout(String),
+    /// A party did not hear what it waited for in time.
+    #[error("timed out: {who}: {waiting_for}")]
+    Timeout {
+        /// The party that waited ("the world", "robot 2").
+        who: String,
+        /// What it waited for.
+        waiting_for: String,
+    },
     /// Robots stopped answering during a phase.
     #[error("robot(s) {robots:?} sent no {what} within {after:?}; presumed dead")]
     RobotSilent {
@@ -47,13 +52,54 @@ pub enum RuntimeError {
         /// The deadline.
         after: Duration,
     },
-    /// A message broke the protocol.
-    #[error("protocol error: {0}")]
-    Protocol(String),
+    /// A robot's Hello carries another team specification's fingerprint.
+    #[error(
+        "robot {0} runs a different team configuration (its team specification, a hash of testbed, map, team size, seed, trial, episodes, arm, encoding, prior, timeouts and fault tolerance, differs); start every process with the same settings"
+    )]
+    OtherSpecification(u16),
+    /// A robot restarted in a strict team.
+    #[error("robot {0} restarted mid-run; only a tolerant team (--tolerate-faults) admits it again")]
+    RestartedStrict(u16),
+    /// A robot was admitted mid-run outside a tolerant run, or past the last episode.
+    #[error("robot {robot}: admitted at round {round}, outside a tolerant run of {episodes} episodes")]
+    AdmittedOutsideRun {
+        /// The robot.
+        robot: u16,
+        /// The round it was admitted at.
+        round: u32,
+        /// The run's episodes.
+        episodes: u64,
+    },
+    /// The world went on past the run's episodes.
+    #[error("robot {robot}: the world went on past the run's {episodes} episodes")]
+    PastLastEpisode {
+        /// The robot.
+        robot: u16,
+        /// The run's episodes.
+        episodes: u64,
+    },
+    /// A round start that does not fit the robot's episode.
+    #[error("robot {robot}: a round start that does not fit this team (step {t}, round {round})")]
+    RoundStartMisfit {
+        /// The robot.
+        robot: u16,
+        /// The step it named.
+        t: u32,
+        /// The round it named.
+        round: u32,
+    },
+    /// A strict team's robot reported no belief at the end of an episode.
+    #[error("robot {0} sent no belief snapshot")]
+    NoSnapshot(u16),
     /// A robot's own anticipated message could not be encoded.
     #[error("robot {0}: its plan cannot be sent: {1}")]
     Plan(usize, #[source] crate::plan::PlanError),
-    /// The team cannot run this configuration.
-    #[error("unsupported team configuration: {0}")]
-    Unsupported(String),
+    /// A robot id outside the team.
+    #[error("robot {robot} on a team of {team}")]
+    NotOnTeam {
+        /// The id.
+        robot: usize,
+        /// The team size.
+        team: usize,
+    },
 }

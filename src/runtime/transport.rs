@@ -50,8 +50,8 @@ pub enum TransportError {
     #[error("interrupted by a signal")]
     Interrupted,
     /// The message could not be written (its encoder refused it); nothing was sent.
-    #[error("encoding {0}; nothing was sent")]
-    Encode(String),
+    #[error("encoding a message: {0}; nothing was sent")]
+    Encode(#[source] Box<dyn std::error::Error + Send + Sync>),
     /// Removing a dead node's resources failed.
     #[error("removing a dead node's resources: {0}")]
     Cleanup(#[source] iceoryx2::node::NodeCleanupFailure),

@@ -69,7 +69,7 @@ pub(super) fn publish_block(
             Entries::Pairs(i, v) => wire::encode_entries_into(buf, meta, i, v),
         }
         .map(|_| ())
-        .map_err(|e| TransportError::Encode(format!("a {} block: {e}", meta.kind.name())))
+        .map_err(|e| TransportError::Encode(Box::new(e)))
     };
     match to {
         Some(to) => t.publish_to(Topic::Blocks, to, len, &mut fill)?,
@@ -162,20 +162,26 @@ impl<T: Testbed> Robot<'_, T> {
                 break (s.round, start.rejoin);
             }
             if started.elapsed() > self.spec.startup_timeout() {
-                return Err(RuntimeError::Timeout(format!("robot {id}: no Start from the world")));
+                return Err(RuntimeError::Timeout {
+                    who: format!("robot {id}"),
+                    waiting_for: "a Start from the world".into(),
+                });
             }
         };
         let episode = self.spec.episode_of(round);
         if (start_rejoin || rejoin) && (!self.spec.tolerant() || episode >= self.spec.episodes()) {
-            return Err(RuntimeError::Protocol(format!(
-                "robot {id}: admitted mid-run at round {round} outside a tolerant run of {} episodes",
-                self.spec.episodes()
-            )));
+            return Err(RuntimeError::AdmittedOutsideRun {
+                robot: id,
+                round,
+                episodes: self.spec.episodes(),
+            });
         }
         if episode >= self.spec.episodes() {
-            return Err(RuntimeError::Protocol(format!(
-                "robot {id}: a Start for round {round}, past the run's last episode"
-            )));
+            return Err(RuntimeError::AdmittedOutsideRun {
+                robot: id,
+                round,
+                episodes: self.spec.episodes(),
+            });
         }
         self.begin_episode(episode, round);
         self.inbox.joined = true;
@@ -206,10 +212,10 @@ pub fn run_robot<T: Testbed>(
     id: usize,
 ) -> Result<RobotCounters, RuntimeError> {
     if id >= spec.robots() {
-        return Err(RuntimeError::Unsupported(format!(
-            "robot {id} on a team of {}",
-            spec.robots()
-        )));
+        return Err(RuntimeError::NotOnTeam {
+            robot: id,
+            team: spec.robots(),
+        });
     }
     let mut me = Robot {
         spec,
@@ -228,8 +234,8 @@ pub fn run_robot<T: Testbed>(
         me.join(t, rejoin)?;
         match me.play(t) {
             Ok(()) => return Ok(me.inbox.counters),
-            Err(RuntimeError::Timeout(what)) if spec.tolerant() => {
-                tracing::warn!("{what}; saying Hello to the world again");
+            Err(e @ RuntimeError::Timeout { .. }) if spec.tolerant() => {
+                tracing::warn!("{e}; saying Hello to the world again");
                 rejoin = true;
             }
             Err(e) => return Err(e),

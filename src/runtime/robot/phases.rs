@@ -28,11 +28,10 @@ impl<T: Testbed> Robot<'_, T> {
                     }
                     let e = self.spec.episode_of(self.inbox.first_round) + 1;
                     if e >= self.spec.episodes() {
-                        return Err(RuntimeError::Protocol(format!(
-                            "robot {}: the world went on past the run's {} episodes",
-                            self.id,
-                            self.spec.episodes()
-                        )));
+                        return Err(RuntimeError::PastLastEpisode {
+                            robot: self.id as u16,
+                            episodes: self.spec.episodes(),
+                        });
                     }
                     self.begin_episode(e, msg.round);
                 }
@@ -65,10 +64,11 @@ impl<T: Testbed> Robot<'_, T> {
         let period = T::timing(self.spec.config()).period;
         let local = rs.t / period;
         if rs.t % period != 0 || round < self.inbox.current_round || self.local(round) != Some(local) {
-            return Err(RuntimeError::Protocol(format!(
-                "robot {}: a round start that does not fit this team (step {}, round {round})",
-                self.id, rs.t
-            )));
+            return Err(RuntimeError::RoundStartMisfit {
+                robot: self.id as u16,
+                t: rs.t,
+                round,
+            });
         }
         self.inbox.current_round = round;
         self.inbox.anticipated.retain(|k, _| k.0 >= round);

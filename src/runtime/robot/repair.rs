@@ -197,7 +197,10 @@ impl<T: Testbed> Robot<'_, T> {
                 if self.spec.tolerant() {
                     return Ok(false);
                 }
-                return Err(RuntimeError::Timeout(format!("robot {}: {}", self.id, what())));
+                return Err(RuntimeError::Timeout {
+                    who: format!("robot {}", self.id),
+                    waiting_for: what(),
+                });
             }
             self.pump(t, left.min(REQUEST_RETRY))?;
         }
@@ -217,7 +220,10 @@ impl<T: Testbed> Robot<'_, T> {
             }
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
-                return Err(RuntimeError::Timeout(format!("robot {}: {}", self.id, what())));
+                return Err(RuntimeError::Timeout {
+                    who: format!("robot {}", self.id),
+                    waiting_for: what(),
+                });
             }
             self.pump(t, left.min(REQUEST_RETRY))?;
         }

@@ -110,7 +110,10 @@ fn handshake<T: Testbed>(
     while ready.len() < n {
         if Instant::now() > deadline {
             let missing: Vec<usize> = (0..n).filter(|i| !ready.contains(&(*i as u16))).collect();
-            return Err(RuntimeError::Timeout(format!("robots {missing:?} did not connect")));
+            return Err(RuntimeError::Timeout {
+                who: "the world".into(),
+                waiting_for: format!("robots {missing:?} to connect"),
+            });
         }
         sv.pump(t, Duration::from_millis(20))?;
         for r in 0..team {
@@ -295,7 +298,7 @@ fn check_reports<T: Testbed>(
             if spec.tolerant() {
                 continue; // counted as a missing report
             }
-            return Err(RuntimeError::Protocol(format!("robot {r} sent no belief snapshot")));
+            return Err(RuntimeError::NoSnapshot(*r));
         };
         let mut eta = vec![0.0; dim];
         for (k, v) in entries {

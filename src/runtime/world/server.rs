@@ -47,9 +47,7 @@ pub(super) struct Server<'s, T: Testbed> {
 }
 
 pub(super) fn other_settings(r: u16) -> RuntimeError {
-    RuntimeError::Protocol(format!(
-        "robot {r} runs a different team configuration (its team specification, a hash of testbed, map, team size, seed, trial, episodes, arm, encoding, prior, timeouts and fault tolerance, differs); start every process with the same settings"
-    ))
+    RuntimeError::OtherSpecification(r)
 }
 
 impl<T: Testbed> Server<'_, T> {
@@ -106,9 +104,7 @@ impl<T: Testbed> Server<'_, T> {
                     continue; // the admitted (or already queued) process saying Hello again
                 }
                 if !self.spec.tolerant() {
-                    return Err(RuntimeError::Protocol(format!(
-                        "robot {r} restarted mid-run; only a tolerant team (--tolerate-faults) admits it again"
-                    )));
+                    return Err(RuntimeError::RestartedStrict(r));
                 }
                 self.presume_dead(r);
                 let m = &mut self.members[usize::from(r)];
