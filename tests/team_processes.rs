@@ -498,3 +498,46 @@ fn soak_with_losses_delays_duplicates_and_a_killed_robot() {
     std::fs::remove_dir_all(&dir).unwrap();
     assert_eq!(iox_files(), before, "iceoryx2 files left behind");
 }
+
+/// Results are never lost at the end of a run: `--json` into a path that cannot be
+/// written (under a regular file) is refused before any process starts, naming the path;
+/// `--json` into a directory that does not exist yet creates it and writes the results.
+#[test]
+fn unwritable_outputs_are_refused_before_the_team_starts() {
+    let dir = std::env::temp_dir().join(format!("fedaif-out-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("a-file");
+    std::fs::write(&file, b"x").unwrap();
+    let bad = file.join("results.json");
+    let run = format!("out-{}", std::process::id());
+    let started = Instant::now();
+    let mut child = team(&run, &["--json", bad.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let status = wait_with_deadline(&mut child, Duration::from_secs(20), "the refused team");
+    assert!(!status.success());
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(err.contains("--json") && err.contains("a-file"), "{err}");
+    assert!(
+        started.elapsed() < Duration::from_secs(5),
+        "refused only after {:?}",
+        started.elapsed()
+    );
+    assert!(pids_with(&format!("--run {run}")).is_empty(), "a process was started");
+    // A missing directory is created, and the results are written into it.
+    let good = dir.join("new").join("deeper").join("results.json");
+    let run = format!("out2-{}", std::process::id());
+    let mut child = team(&run, &["--json", good.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let status = wait_with_deadline(&mut child, Duration::from_secs(60), "the team");
+    assert!(status.success(), "{status}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&good).unwrap()).unwrap();
+    assert_eq!(report["episodes"].as_array().unwrap().len(), 1);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

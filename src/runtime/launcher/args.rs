@@ -263,6 +263,40 @@ pub struct OutputArgs {
     pub hdr_log: Option<PathBuf>,
 }
 
+impl OutputArgs {
+    /// Make sure the outputs can be written before anything runs: create missing
+    /// directories (the JSON file's and the log directory), and refuse, naming the path,
+    /// where that fails, so that no run's results are lost at its end.
+    pub fn prepare(&self) -> Result<()> {
+        if let Some(json) = &self.json {
+            if json.is_dir() {
+                return Err(LaunchError::File {
+                    what: "--json: a directory, not a file:",
+                    path: json.clone(),
+                    source: std::io::Error::from(std::io::ErrorKind::IsADirectory),
+                });
+            }
+            if let Some(dir) = json.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(LaunchError::file("--json: creating the directory", dir))?;
+            }
+            // Probe that the file can be written (and leave none behind if it is new).
+            let existed = json.exists();
+            std::fs::OpenOptions::new()
+                .append(true)
+                .create(true)
+                .open(json)
+                .map_err(LaunchError::file("--json: cannot write", json))?;
+            if !existed {
+                let _ = std::fs::remove_file(json);
+            }
+        }
+        if let Some(dir) = &self.hdr_log {
+            std::fs::create_dir_all(dir).map_err(LaunchError::file("--hdr-log: creating the directory", dir))?;
+        }
+        Ok(())
+    }
+}
+
 /// `fedaif world`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct WorldArgs {

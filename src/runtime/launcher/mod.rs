@@ -41,6 +41,7 @@ pub fn world_main(args: &WorldArgs) -> Result<()> {
 }
 
 fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> Result<()> {
+    args.out.prepare()?;
     if let Err(e) = cleanup_dead_nodes() {
         tracing::warn!("fedaif world: cleaning up after earlier crashed runs: {e}");
     }
@@ -180,6 +181,7 @@ pub fn team_main(args: &LaunchArgs) -> Result<ExitCode> {
             let a = self.0;
             let spec = a.team.spec::<T>()?;
             a.faults.config(&spec, 0)?;
+            a.out.prepare()?;
             launch(&spec, &a.faults, &a.out, a.run.as_deref(), None)
         }
     }
@@ -212,6 +214,7 @@ pub fn soak_main(args: &SoakArgs) -> Result<ExitCode> {
         fn visit<T: Testbed>(self) -> Self::Out {
             let spec = self.1.spec::<T>()?;
             self.0.faults.config(&spec, 0)?;
+            self.0.out.prepare()?;
             launch(&spec, &self.0.faults, &self.0.out, self.0.run.as_deref(), Some(self.2))
         }
     }
