@@ -55,10 +55,10 @@ struct RockSampleArgs {
     #[arg(long, default_value = "7x8")]
     map: String,
     /// Number of rovers.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = fedaif::runtime::launcher::parse_unsigned::<usize>, allow_hyphen_values = true)]
     robots: usize,
     /// Number of paired trials.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 1000, value_parser = fedaif::runtime::launcher::parse_unsigned::<u64>, allow_hyphen_values = true)]
     trials: u64,
     /// Arms to run, comma-separated (default: the eight of Table 1). Names: Local,
     /// Oracle, and FUSION-PLAN with FUSION in NF, CF, CI and PLAN in NP, CP-mean, CP-exact.
@@ -72,10 +72,10 @@ struct RockSampleArgs {
     #[arg(long, value_enum)]
     ablate: Option<Channel>,
     /// Master seed; every trial's streams derive from it.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = fedaif::runtime::launcher::parse_unsigned::<u64>, allow_hyphen_values = true)]
     seed: u64,
     /// Worker threads (default: all cores). The numbers do not depend on it.
-    #[arg(long)]
+    #[arg(long, value_parser = fedaif::runtime::launcher::parse_unsigned::<usize>, allow_hyphen_values = true)]
     threads: Option<usize>,
     /// Write trials.csv and summary.json into this directory.
     #[arg(long)]

@@ -247,7 +247,7 @@ pub struct TestbedArgs {
     #[arg(long, default_value = "7x8")]
     pub map: String,
     /// Number of robots.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = crate::runtime::launcher::parse_unsigned::<usize>, allow_hyphen_values = true)]
     pub robots: usize,
     /// RockSample: common prior log-odds that a rock is good (0 is p = 0.5; the paper's
     /// misspecified prior is -1.5).

@@ -28,13 +28,13 @@ pub struct TeamArgs {
     /// The testbed's settings.
     pub bed: TestbedArgs,
     /// Episodes to run one after the other (trials TRIAL, TRIAL+1, ...).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = parse_unsigned::<u64>, allow_hyphen_values = true)]
     pub episodes: u64,
     /// Master seed.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = parse_unsigned::<u64>, allow_hyphen_values = true)]
     pub seed: u64,
     /// Trial index of the first episode.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = parse_unsigned::<u64>, allow_hyphen_values = true)]
     pub trial: u64,
     /// Fusion and planning: FUSION-PLAN with FUSION in NF, CF, CI and PLAN in NP, CP-mean, CP-exact.
     #[arg(long, default_value = "CF-CP-exact")]
@@ -43,11 +43,11 @@ pub struct TeamArgs {
     #[arg(long, value_enum, default_value = "f64")]
     pub encoding: EncodingName,
     /// Seconds to wait for every process to connect.
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, allow_hyphen_values = true)]
     pub startup_timeout: f64,
     /// Seconds a phase may take before a silent process is reported dead (strict: the
     /// run fails; tolerant: the team goes on without it).
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, allow_hyphen_values = true)]
     pub phase_timeout: f64,
     /// Tolerate lost, late and duplicated blocks and crashed robots (exact fusion only):
     /// bounded waits, repair of missing increments, restarted robots admitted again.
@@ -55,7 +55,7 @@ pub struct TeamArgs {
     pub tolerate_faults: bool,
     /// Tolerant mode: milliseconds a robot waits for a teammate's block before it plans
     /// without it.
-    #[arg(long, default_value_t = 100.0)]
+    #[arg(long, default_value_t = 100.0, allow_hyphen_values = true)]
     pub wait_ms: f64,
 }
 
@@ -64,22 +64,22 @@ pub struct TeamArgs {
 #[derive(Debug, Clone, clap::Args)]
 pub struct FaultArgs {
     /// Probability that a block is lost.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub drop: f64,
     /// Rounds by which a delayed block is late (0: no delays).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = parse_unsigned::<u32>, allow_hyphen_values = true)]
     pub delay: u32,
     /// Probability that a block is delayed (when --delay is above 0).
-    #[arg(long, default_value_t = 0.2)]
+    #[arg(long, default_value_t = 0.2, allow_hyphen_values = true)]
     pub delay_prob: f64,
     /// Probability that a block is delivered twice.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub dup: f64,
     /// Shuffle the blocks delivered by each poll.
     #[arg(long)]
     pub reorder: bool,
     /// Seed of the fault decisions (default: the team's seed).
-    #[arg(long)]
+    #[arg(long, value_parser = parse_unsigned::<u64>, allow_hyphen_values = true)]
     pub fault_seed: Option<u64>,
     /// Loss on one link instead of --drop: FROM:TO:P (blocks from robot FROM lost at
     /// robot TO with probability P); repeat for more links.
@@ -263,6 +263,16 @@ pub struct OutputArgs {
     pub hdr_log: Option<PathBuf>,
 }
 
+/// Parse a whole number of at least 0 for an unsigned option, with a message that says so
+/// for a negative or malformed value (clap's own would call "-1" an unexpected argument).
+pub fn parse_unsigned<T: std::str::FromStr>(s: &str) -> std::result::Result<T, String> {
+    if s.trim_start().starts_with('-') {
+        return Err(format!("{s}: must be at least 0 (a whole number)"));
+    }
+    s.parse::<T>()
+        .map_err(|_| format!("{s}: must be a whole number, at least 0 and within range"))
+}
+
 impl OutputArgs {
     /// Make sure the outputs can be written before anything runs: create missing
     /// directories (the JSON file's and the log directory), and refuse, naming the path,
@@ -314,7 +324,7 @@ pub struct WorldArgs {
     /// Outputs.
     pub out: OutputArgs,
     /// End after the episode during which this many seconds have passed (soak runs).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub stop_after: Option<f64>,
 }
 
@@ -325,7 +335,7 @@ pub struct RobotArgs {
     #[arg(long)]
     pub run: String,
     /// This robot's id, 0 to robots − 1.
-    #[arg(long)]
+    #[arg(long, value_parser = parse_unsigned::<usize>, allow_hyphen_values = true)]
     pub id: usize,
     /// Read the team from this specification file (as `fedaif team` writes it for its
     /// children) instead of the team options.

@@ -8,7 +8,9 @@ mod error;
 mod output;
 mod spawn;
 
-pub use args::{EncodingName, FaultArgs, LaunchArgs, OutputArgs, RobotArgs, SoakArgs, TeamArgs, WorldArgs};
+pub use args::{
+    EncodingName, FaultArgs, LaunchArgs, OutputArgs, RobotArgs, SoakArgs, TeamArgs, WorldArgs, parse_unsigned,
+};
 pub use error::{LaunchError, Result};
 pub use output::print_report;
 
