@@ -14,6 +14,7 @@
 //! Adding a testbed: a folder `src/testbed/NAME/` that implements [`Testbed`], and one
 //! line in [`TestbedName`] (and its dispatch in `runtime::launcher` and the command line).
 
+pub mod foraging;
 pub mod rocksample;
 
 use crate::family::SparseVec;
@@ -291,6 +292,10 @@ macro_rules! testbeds {
 testbeds! {
     /// Cooperative RockSample (Sec. 8.1).
     Rocksample => rocksample::RockSample,
+    /// Foraging, binary variant (Sec. 8.2).
+    Foraging => foraging::ForagingBinary,
+    /// Foraging, Dirichlet variant (Sec. 8.2).
+    ForagingDirichlet => foraging::ForagingDirichlet,
 }
 
 impl TestbedName {

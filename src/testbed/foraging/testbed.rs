@@ -1,0 +1,356 @@
+//! The two foraging variants as [`Testbed`]s: configuration checks, family and prior,
+//! schema, and the world's side of the trait.
+
+use super::{Action, Cell, Forager, ForagingConfig, Layout, Obs, Variant, World, sigmoid};
+use crate::family::{Dirichlet, FamilyKind, Finite, SparseVec};
+use crate::testbed::{ConfigError, Outcome, Testbed, TestbedArgs, TestbedWorld, Timing};
+use crate::wire::Schema;
+
+/// Binary foraging (finite-class beliefs) as a [`Testbed`]: `foraging`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ForagingBinary;
+
+/// Dirichlet foraging (Dirichlet counts) as a [`Testbed`]: `foraging-dirichlet`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ForagingDirichlet;
+
+/// The configuration of `variant` from the command line: `--robots`, and for the binary
+/// variant `--prior-logodds`; `--map` is RockSample's and is not read.
+fn configure(variant: Variant, args: &TestbedArgs) -> Result<ForagingConfig, ConfigError> {
+    if !(2..=super::MAX_ROBOTS).contains(&args.robots) {
+        return Err(ConfigError(format!(
+            "--robots {}: foraging needs 2 to {} robots",
+            args.robots,
+            super::MAX_ROBOTS
+        )));
+    }
+    let mut cfg = ForagingConfig::new(variant, args.robots);
+    match variant {
+        Variant::Binary => cfg.prior_logodds = args.prior_logodds,
+        Variant::Dirichlet if args.prior_logodds != 0.0 => {
+            return Err(ConfigError(format!(
+                "--prior-logodds {}: the Dirichlet variant has prior counts (1, 1, 1), not log-odds",
+                args.prior_logodds
+            )));
+        }
+        Variant::Dirichlet => {}
+    }
+    cfg.validate(variant)?;
+    Ok(cfg)
+}
+
+fn timing(cfg: &ForagingConfig) -> Timing {
+    Timing {
+        horizon: cfg.horizon,
+        period: 1,
+        discount: 1.0,
+    }
+}
+
+fn model(cfg: &ForagingConfig, seed: u64, trial: u64, robot: usize) -> Forager {
+    let layout = Layout::draw(cfg, seed, trial);
+    let start = layout.starts[robot];
+    Forager::new(cfg, layout, start)
+}
+
+fn describe(cfg: &ForagingConfig) -> String {
+    let v = match cfg.variant {
+        Variant::Binary => "binary",
+        Variant::Dirichlet => "Dirichlet",
+    };
+    format!("Foraging {v} {}x{}, {} sites", cfg.size, cfg.size, cfg.sites)
+}
+
+impl Testbed for ForagingBinary {
+    const NAME: &'static str = "foraging";
+    type Family = Finite;
+    type Config = ForagingConfig;
+    type World = World;
+    type Model = Forager;
+    type Action = Action;
+    type Obs = Obs;
+    type State = Cell;
+
+    fn validate(cfg: &ForagingConfig) -> Result<(), ConfigError> {
+        cfg.validate(Variant::Binary)
+    }
+
+    fn configure(args: &TestbedArgs) -> Result<ForagingConfig, ConfigError> {
+        configure(Variant::Binary, args)
+    }
+
+    fn robots(cfg: &ForagingConfig) -> usize {
+        cfg.robots
+    }
+
+    fn timing(cfg: &ForagingConfig) -> Timing {
+        timing(cfg)
+    }
+
+    fn family(cfg: &ForagingConfig) -> Finite {
+        Finite::binary(cfg.uncertain()).expect("a validated configuration has an uncertain site")
+    }
+
+    fn prior(cfg: &ForagingConfig) -> Vec<f64> {
+        Self::family(cfg).prior_logodds(cfg.prior_logodds)
+    }
+
+    /// Availability of each site (1: not yet emptied).
+    fn resources(cfg: &ForagingConfig) -> Vec<f64> {
+        vec![1.0; cfg.sites]
+    }
+
+    fn schema(cfg: &ForagingConfig) -> Schema {
+        let u = cfg.uncertain() as u32;
+        Schema {
+            family: FamilyKind::Finite,
+            param_dim: u,
+            contexts: 0,
+            unknowns: u,
+            resources: cfg.sites as u32,
+            team: cfg.robots as u32,
+        }
+    }
+
+    fn world(cfg: &ForagingConfig, seed: u64, trial: u64) -> World {
+        World::new(cfg, seed, trial)
+    }
+
+    /// The Oracle arm's truth is not used: foraging has no Oracle model.
+    fn model(cfg: &ForagingConfig, seed: u64, trial: u64, robot: usize, _oracle: Option<&World>) -> Forager {
+        model(cfg, seed, trial, robot)
+    }
+
+    /// An emptied site (a negative change) is gone: availability 0, however many robots
+    /// report it.
+    fn apply_resource(rho: &mut [f64], change: &SparseVec) {
+        for (s, v) in change.iter() {
+            if v < 0.0
+                && let Some(x) = rho.get_mut(s)
+            {
+                *x = 0.0;
+            }
+        }
+    }
+
+    fn describe(cfg: &ForagingConfig) -> String {
+        describe(cfg)
+    }
+}
+
+impl Testbed for ForagingDirichlet {
+    const NAME: &'static str = "foraging-dirichlet";
+    type Family = Dirichlet;
+    type Config = ForagingConfig;
+    type World = World;
+    type Model = Forager;
+    type Action = Action;
+    type Obs = Obs;
+    type State = Cell;
+
+    fn validate(cfg: &ForagingConfig) -> Result<(), ConfigError> {
+        cfg.validate(Variant::Dirichlet)
+    }
+
+    fn configure(args: &TestbedArgs) -> Result<ForagingConfig, ConfigError> {
+        configure(Variant::Dirichlet, args)
+    }
+
+    fn robots(cfg: &ForagingConfig) -> usize {
+        cfg.robots
+    }
+
+    fn timing(cfg: &ForagingConfig) -> Timing {
+        timing(cfg)
+    }
+
+    fn family(cfg: &ForagingConfig) -> Dirichlet {
+        Dirichlet::uniform(cfg.uncertain(), 3).expect("a validated configuration has an uncertain site")
+    }
+
+    fn prior(cfg: &ForagingConfig) -> Vec<f64> {
+        Self::family(cfg).prior(cfg.prior_count)
+    }
+
+    /// One claim per site (1 at every round start; only anticipated claims change it).
+    fn resources(cfg: &ForagingConfig) -> Vec<f64> {
+        vec![1.0; cfg.sites]
+    }
+
+    fn schema(cfg: &ForagingConfig) -> Schema {
+        let u = cfg.uncertain() as u32;
+        Schema {
+            family: FamilyKind::Dirichlet,
+            param_dim: 3 * u,
+            contexts: u,
+            unknowns: 0,
+            resources: cfg.sites as u32,
+            team: cfg.robots as u32,
+        }
+    }
+
+    fn world(cfg: &ForagingConfig, seed: u64, trial: u64) -> World {
+        World::new(cfg, seed, trial)
+    }
+
+    /// The Oracle arm's truth is not used: foraging has no Oracle model.
+    fn model(cfg: &ForagingConfig, seed: u64, trial: u64, robot: usize, _oracle: Option<&World>) -> Forager {
+        model(cfg, seed, trial, robot)
+    }
+
+    fn describe(cfg: &ForagingConfig) -> String {
+        describe(cfg)
+    }
+}
+
+fn outcome(w: &mut World, robot: usize, t: u32, action: &Action) -> Outcome<Obs> {
+    let (reward, obs) = w.step(robot, t, *action);
+    Outcome { reward, obs }
+}
+
+impl TestbedWorld<ForagingBinary> for World {
+    fn state(&self, robot: usize) -> Cell {
+        self.position(robot)
+    }
+
+    fn is_active(&self, _robot: usize) -> bool {
+        true
+    }
+
+    fn step(&mut self, robot: usize, t: u32, action: &Action) -> Outcome<Obs> {
+        outcome(self, robot, t, action)
+    }
+
+    fn central(&self, keep: &dyn Fn(usize, u32) -> bool) -> Vec<f64> {
+        self.central_where(keep)
+    }
+
+    /// Fraction of uncertain sites whose belief (P > 1/2) agrees with the truth; ties 1/2.
+    fn belief_accuracy(&self, eta: &[f64]) -> f64 {
+        let apples = &self.apples()[1..];
+        eta.iter()
+            .zip(apples)
+            .map(|(&lo, &apple)| {
+                let p = sigmoid(lo);
+                if p == 0.5 {
+                    0.5
+                } else {
+                    f64::from(u8::from((p > 0.5) == apple))
+                }
+            })
+            .sum::<f64>()
+            / apples.len() as f64
+    }
+}
+
+impl TestbedWorld<ForagingDirichlet> for World {
+    fn state(&self, robot: usize) -> Cell {
+        self.position(robot)
+    }
+
+    fn is_active(&self, _robot: usize) -> bool {
+        true
+    }
+
+    fn step(&mut self, robot: usize, t: u32, action: &Action) -> Outcome<Obs> {
+        outcome(self, robot, t, action)
+    }
+
+    fn central(&self, keep: &dyn Fn(usize, u32) -> bool) -> Vec<f64> {
+        self.central_where(keep)
+    }
+
+    /// One minus the mean total-variation distance between each uncertain site's
+    /// posterior mean yield distribution and its true one.
+    fn belief_accuracy(&self, eta: &[f64]) -> f64 {
+        let theta = &self.theta()[1..];
+        let tv: f64 = theta
+            .iter()
+            .enumerate()
+            .map(|(j, th)| {
+                let a = &eta[3 * j..3 * j + 3];
+                let n: f64 = a.iter().sum();
+                0.5 * a.iter().zip(th).map(|(x, p)| (x / n - p).abs()).sum::<f64>()
+            })
+            .sum();
+        1.0 - tv / theta.len() as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiment::Arm;
+    use crate::round::run_trial;
+
+    fn args(robots: usize) -> TestbedArgs {
+        TestbedArgs {
+            map: "7x8".into(),
+            robots,
+            prior_logodds: 0.0,
+        }
+    }
+
+    /// Corrected fusion matches the centralized posterior (the world's own sum over its
+    /// log) at 1e-12 at every synchronization, in both variants; naive fusion does not.
+    #[test]
+    fn corrected_fusion_matches_the_centralized_posterior() {
+        for n in [2, 3, 4] {
+            let cfg = ForagingBinary::configure(&args(n)).unwrap();
+            let dcfg = ForagingDirichlet::configure(&args(n)).unwrap();
+            for arm in ["CF-NP", "CF-CP-exact"] {
+                let arm = Arm::parse(arm, None).unwrap();
+                for trial in 0..6 {
+                    let m = run_trial::<ForagingBinary>(&cfg, 3, trial, &arm);
+                    assert!(m.fusion_error < 1e-12, "binary n={n} {}: {}", arm.name, m.fusion_error);
+                    let m = run_trial::<ForagingDirichlet>(&dcfg, 3, trial, &arm);
+                    assert!(
+                        m.fusion_error < 1e-12,
+                        "Dirichlet n={n} {}: {}",
+                        arm.name,
+                        m.fusion_error
+                    );
+                }
+            }
+            let naive = Arm::parse("NF-NP", None).unwrap();
+            let worst = (0..6)
+                .map(|t| run_trial::<ForagingDirichlet>(&dcfg, 3, t, &naive).fusion_error)
+                .fold(0.0, f64::max);
+            assert!(worst > 0.5, "naive fusion re-counts the prior: {worst}");
+        }
+    }
+
+    #[test]
+    fn configurations_follow_the_paper_and_refuse_what_does_not_apply() {
+        let c = ForagingBinary::configure(&args(2)).unwrap();
+        assert_eq!((c.size, c.sites, c.horizon, c.step_cost), (3, 2, 9, 0.3));
+        let c = ForagingDirichlet::configure(&args(4)).unwrap();
+        assert_eq!((c.size, c.sites, c.horizon, c.apple_reward), (5, 4, 15, 5.0));
+        assert!(ForagingBinary::configure(&args(1)).is_err());
+        let mut a = args(3);
+        a.prior_logodds = -1.5;
+        assert!(ForagingDirichlet::configure(&a).is_err());
+        assert_eq!(ForagingBinary::configure(&a).unwrap().prior_logodds, -1.5);
+        assert!(ForagingDirichlet::validate(&ForagingBinary::configure(&args(3)).unwrap()).is_err());
+    }
+
+    /// The coordinated arms see a teammate's commitment: the pragmatic channel keeps a
+    /// later robot off the site an earlier one targets (binary), or claimed (Dirichlet).
+    #[test]
+    fn coordination_reduces_co_targeting() {
+        let (mut naive, mut cp) = (0.0, 0.0);
+        let cfg = ForagingBinary::configure(&args(3)).unwrap();
+        let dcfg = ForagingDirichlet::configure(&args(3)).unwrap();
+        let (np, cpa) = (
+            Arm::parse("CF-NP", None).unwrap(),
+            Arm::parse("CF-CP-exact", None).unwrap(),
+        );
+        for t in 0..20 {
+            naive += run_trial::<ForagingBinary>(&cfg, 1, t, &np).co_sense;
+            cp += run_trial::<ForagingBinary>(&cfg, 1, t, &cpa).co_sense;
+            naive += run_trial::<ForagingDirichlet>(&dcfg, 1, t, &np).co_sense;
+            cp += run_trial::<ForagingDirichlet>(&dcfg, 1, t, &cpa).co_sense;
+        }
+        assert!(cp < naive, "co-targeting: CP {cp}, NP {naive}");
+    }
+}
