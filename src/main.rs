@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 
 use fedaif::experiment::report::{comparisons, paired, summarize, table, write_outputs};
 use fedaif::experiment::{Arm, Channel, STANDARD_ARMS, run_paired};
+use fedaif::testbed::foraging::{ForagingBinary, ForagingDirichlet, Variant};
 use fedaif::testbed::rocksample::RockSample;
 use fedaif::testbed::{Testbed as _, TestbedArgs};
 
@@ -47,6 +48,127 @@ enum Command {
 enum Testbed {
     /// Cooperative RockSample (paper, Sec. 8.1, Table 1).
     Rocksample(RockSampleArgs),
+    /// Foraging, binary or Dirichlet variant (paper, Sec. 8.2, Fig. 3): the arms NF-NP,
+    /// CF-NP and CF-CP (= CF-CP-exact) paired over seeds.
+    Foraging(ForagingArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct ForagingArgs {
+    /// The variant: binary (apples, noisy readings) or dirichlet (yields).
+    #[arg(long, value_enum, default_value_t = Variant::Binary)]
+    variant: Variant,
+    /// Number of robots n (n sites on a max(3, n + 1) grid).
+    #[arg(long, default_value_t = 2)]
+    robots: usize,
+    /// Number of paired trials (the paper: 300, 150 for n >= 4).
+    #[arg(long, default_value_t = 300)]
+    trials: u64,
+    /// Arms to run, comma-separated (default NF-NP, CF-NP, CF-CP-exact). Names: FUSION-PLAN
+    /// with FUSION in NF, CF, CI and PLAN in NP, CP-mean, CP-exact (CP is CP-exact).
+    #[arg(long, value_delimiter = ',')]
+    arms: Option<Vec<String>>,
+    /// Switch one channel off in the coordinated arms.
+    #[arg(long, value_enum)]
+    ablate: Option<Channel>,
+    /// Master seed; every trial's streams derive from it.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Worker threads (default: all cores). The numbers do not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Write trials.csv and summary.json into this directory.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// The paired foraging experiment with testbed `T` (one of the two variants).
+fn foraging<T: fedaif::testbed::Testbed<Config = fedaif::testbed::foraging::ForagingConfig>>(
+    args: ForagingArgs,
+) -> anyhow::Result<()> {
+    if args.trials == 0 {
+        bail!("--trials must be at least 1");
+    }
+    let cfg = T::configure(&TestbedArgs {
+        map: String::new(),
+        robots: args.robots,
+        prior_logodds: 0.0,
+    })?;
+    let names: Vec<String> = args.arms.unwrap_or_else(|| {
+        ["NF-NP", "CF-NP", "CF-CP-exact"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    });
+    let arms: Vec<Arm> = names
+        .iter()
+        .map(|n| Arm::parse(n.trim(), args.ablate))
+        .collect::<Result<_, _>>()?;
+    if let Some(a) = arms.iter().find(|a| a.oracle || a.fusion.is_none()) {
+        bail!("arm {}: foraging has no Oracle or Local model", a.name);
+    }
+    if let Some(t) = args.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t.max(1))
+            .build_global()
+            .context("setting up the thread pool")?;
+    }
+    let started = std::time::Instant::now();
+    let results = run_paired(args.trials, &arms, !args.quiet, |trial, arm| {
+        fedaif::round::run_trial::<T>(&cfg, args.seed, trial, arm)
+    });
+    let elapsed = started.elapsed();
+    let summaries: Vec<_> = results.iter().map(|(a, t)| summarize(a, t)).collect();
+    let get = |name: &str| {
+        results
+            .iter()
+            .find(|(a, _)| a == name)
+            .map(|(a, t)| (a.as_str(), t.as_slice()))
+    };
+    let mut pairs = Vec::new();
+    for (a, b) in [("NF-NP", "CF-NP"), ("CF-NP", "CF-CP-exact"), ("NF-NP", "CF-CP-exact")] {
+        if let (Some(x), Some(y)) = (get(a), get(b)) {
+            pairs.push(paired("reward", x, y, |t| t.reward));
+            pairs.push(paired("co-target", x, y, |t| t.co_sense));
+        }
+    }
+    println!(
+        "{}, n = {}, horizon {}, {} paired trials, seed {}{}",
+        T::describe(&cfg),
+        args.robots,
+        cfg.horizon,
+        args.trials,
+        args.seed,
+        args.ablate.map(|c| format!(", {c:?} channel off")).unwrap_or_default()
+    );
+    print!("{}", table(&summaries));
+    println!("\nco-sense here counts co-targeted (round, site) pairs; per round (T = 1, a round is a step):");
+    for (a, t) in &results {
+        let rate: Vec<f64> = t.iter().map(|m| m.co_sense / m.episode_steps.max(1.0)).collect();
+        println!("  {a:<13} {:.3}", rate.iter().sum::<f64>() / rate.len() as f64);
+    }
+    if !pairs.is_empty() {
+        println!("\npaired differences (treatment − baseline):");
+        print!("{}", comparisons(&pairs));
+    }
+    println!(
+        "\n{:.1} s wall clock on {} threads",
+        elapsed.as_secs_f64(),
+        rayon::current_num_threads()
+    );
+    if let Some(dir) = args.out {
+        let config = serde_json::json!({
+            "testbed": T::NAME, "config": cfg, "trials": args.trials,
+            "seed": args.seed, "ablate": args.ablate.map(|c| format!("{c:?}")), "arms": arms,
+        });
+        write_outputs(&dir, &config, &results, &summaries, &pairs)
+            .with_context(|| format!("writing results to {}", dir.display()))?;
+        eprintln!("wrote {}/trials.csv and summary.json", dir.display());
+    }
+    Ok(())
 }
 
 #[derive(clap::Args, Debug)]
@@ -170,6 +292,12 @@ fn run() -> anyhow::Result<ExitCode> {
         Command::Experiment {
             testbed: Testbed::Rocksample(args),
         } => rocksample(args)?,
+        Command::Experiment {
+            testbed: Testbed::Foraging(args),
+        } => match args.variant {
+            Variant::Binary => foraging::<ForagingBinary>(args)?,
+            Variant::Dirichlet => foraging::<ForagingDirichlet>(args)?,
+        },
         Command::Demo => fedaif::demo::run(&mut std::io::stdout())?,
         Command::Team(args) => return Ok(fedaif::runtime::launcher::team_main(&args)?),
         Command::World(args) => fedaif::runtime::launcher::world_main(&args)?,
