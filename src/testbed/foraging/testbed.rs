@@ -281,6 +281,7 @@ impl TestbedWorld<ForagingDirichlet> for World {
 mod tests {
     use super::*;
     use crate::experiment::Arm;
+    use crate::family::DirichletPlan;
     use crate::round::run_trial;
 
     fn args(robots: usize) -> TestbedArgs {
@@ -352,5 +353,87 @@ mod tests {
             cp += run_trial::<ForagingDirichlet>(&dcfg, 1, t, &cpa).co_sense;
         }
         assert!(cp < naive, "co-targeting: CP {cp}, NP {naive}");
+    }
+
+    /// Theorem 1(b) on recorded runs: at every round of CF-CP Dirichlet trials, the gain
+    /// each robot credited to its commitment from the planned visit counts it received
+    /// equals the conditional gain enumerated over the predecessors' predictive tallies
+    /// (Dirichlet-multinomial), and the replayed commitments are the recorded ones.
+    #[test]
+    fn the_mean_count_increment_is_the_enumerated_conditional_gain() {
+        use crate::family::ConjugateFamily;
+        use crate::plan::sequential_commitment;
+        use crate::round::{commit_order, run_trial_traced};
+        let arm = Arm::parse("CF-CP-exact", None).unwrap();
+        let plan_cfg = match arm.planning {
+            crate::experiment::Planning::Coordinated(c) => c,
+            crate::experiment::Planning::Naive => unreachable!(),
+        };
+        let mut checked = 0;
+        for n in [2, 3, 4] {
+            let cfg = ForagingDirichlet::configure(&args(n)).unwrap();
+            let family = ForagingDirichlet::family(&cfg);
+            for trial in 0..4 {
+                let mut rounds = Vec::new();
+                run_trial_traced::<ForagingDirichlet>(&cfg, 7, trial, &arm, &mut |r| rounds.push(r.clone()));
+                let layout = Layout::draw(&cfg, 7, trial);
+                let mut pos = layout.starts.clone();
+                let mut eta = ForagingDirichlet::prior(&cfg);
+                for r in &rounds {
+                    let models: Vec<Forager> = (0..n).map(|i| Forager::new(&cfg, layout.clone(), pos[i])).collect();
+                    let t0 = r.round;
+                    let rollouts: Vec<_> = models
+                        .iter()
+                        .map(|m| move |e: &[f64], rho: &[f64]| m.dirichlet_candidates(t0, e, rho))
+                        .collect();
+                    let dyns: Vec<&dyn crate::plan::Rollouts<_>> =
+                        rollouts.iter().map(|f| f as &dyn crate::plan::Rollouts<_>).collect();
+                    let order = commit_order(7, trial, r.round, &(0..n).collect::<Vec<_>>());
+                    assert_eq!(order, r.order);
+                    let rho = ForagingDirichlet::resources(&cfg);
+                    let plan = sequential_commitment(&family, &eta, &rho, &dyns, &order, r.round, &plan_cfg);
+                    let replayed: Vec<(usize, usize)> =
+                        plan.commitments.iter().map(|c| (c.robot, c.candidate.policy)).collect();
+                    assert_eq!(replayed, r.commitments, "n={n} trial {trial} round {}", r.round);
+                    let mut before: Vec<DirichletPlan> = Vec::new();
+                    for c in &plan.commitments {
+                        // Enumerate the predecessors' tallies on each context the plan visits.
+                        let mut enumerated = 0.0;
+                        for &(j, _) in &c.candidate.plan.visits {
+                            let g: u32 = before
+                                .iter()
+                                .flat_map(|p| &p.visits)
+                                .filter(|v| v.0 == j)
+                                .map(|v| v.1)
+                                .sum();
+                            let column = family.column(&eta, j).to_vec();
+                            for (tally, p) in Dirichlet::predictive_tallies(&column, g) {
+                                let mut e = eta.clone();
+                                for (m, &k) in tally.iter().enumerate() {
+                                    e[family.index(j, m)] += f64::from(k);
+                                }
+                                enumerated += p * family.gain(&e, &DirichletPlan::single(j, 1));
+                            }
+                        }
+                        assert!(
+                            (c.gain - enumerated).abs() < 1e-15,
+                            "n={n} trial {trial} round {}: {} vs {enumerated}",
+                            r.round,
+                            c.gain
+                        );
+                        before.push(c.candidate.plan.clone());
+                        checked += 1;
+                    }
+                    for (i, _, a) in &r.actions {
+                        if let Action::Move(dx, dy) = *a {
+                            let k = cfg.size - 1;
+                            pos[*i] = ((pos[*i].0 + dx).clamp(0, k), (pos[*i].1 + dy).clamp(0, k));
+                        }
+                    }
+                    eta.clone_from(&r.eta[0]);
+                }
+            }
+        }
+        assert!(checked > 100, "{checked}");
     }
 }
