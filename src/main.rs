@@ -49,7 +49,7 @@ enum Testbed {
     /// Cooperative RockSample (paper, Sec. 8.1, Table 1).
     Rocksample(RockSampleArgs),
     /// Foraging, binary or Dirichlet variant (paper, Sec. 8.2, Fig. 3): the arms NF-NP,
-    /// CF-NP and CF-CP (= CF-CP-exact) paired over seeds.
+    /// CF-NP, CF-CP (= CF-CP-exact) and joint enumeration (CF-JP) paired over seeds.
     Foraging(ForagingArgs),
 }
 
@@ -64,8 +64,10 @@ struct ForagingArgs {
     /// Number of paired trials (the paper: 300, 150 for n >= 4).
     #[arg(long, default_value_t = 300)]
     trials: u64,
-    /// Arms to run, comma-separated (default NF-NP, CF-NP, CF-CP-exact). Names: FUSION-PLAN
-    /// with FUSION in NF, CF, CI and PLAN in NP, CP-mean, CP-exact (CP is CP-exact).
+    /// Arms to run, comma-separated (default NF-NP, CF-NP, CF-CP-exact, and CF-JP where
+    /// joint enumeration takes at most 10^4 assignments per round, n <= 5). Names:
+    /// FUSION-PLAN with FUSION in NF, CF, CI and PLAN in NP, CP-mean, CP-exact (CP is
+    /// CP-exact), JP (centralized joint enumeration).
     #[arg(long, value_delimiter = ',')]
     arms: Option<Vec<String>>,
     /// Switch one channel off in the coordinated arms.
@@ -97,11 +99,20 @@ fn foraging<T: fedaif::testbed::Testbed<Config = fedaif::testbed::foraging::Fora
         robots: args.robots,
         prior_logodds: 0.0,
     })?;
+    // Joint enumeration evaluates (sites + 1)^n assignments per round: a default arm up
+    // to 10^4 of them (n <= 5), refused past MAX_JOINT_ASSIGNMENTS.
+    let assignments = ((cfg.sites + 1) as u64)
+        .checked_pow(cfg.robots as u32)
+        .unwrap_or(u64::MAX);
     let names: Vec<String> = args.arms.unwrap_or_else(|| {
-        ["NF-NP", "CF-NP", "CF-CP-exact"]
+        let mut v: Vec<String> = ["NF-NP", "CF-NP", "CF-CP-exact"]
             .iter()
             .map(|s| s.to_string())
-            .collect()
+            .collect();
+        if assignments <= 10_000 {
+            v.push("CF-JP".into());
+        }
+        v
     });
     let arms: Vec<Arm> = names
         .iter()
@@ -109,6 +120,15 @@ fn foraging<T: fedaif::testbed::Testbed<Config = fedaif::testbed::foraging::Fora
         .collect::<Result<_, _>>()?;
     if let Some(a) = arms.iter().find(|a| a.oracle || a.fusion.is_none()) {
         bail!("arm {}: foraging has no Oracle or Local model", a.name);
+    }
+    if let Some(a) = arms
+        .iter()
+        .find(|a| a.joint && assignments > fedaif::round::inproc::MAX_JOINT_ASSIGNMENTS)
+    {
+        bail!(
+            "arm {}: {assignments} assignments per round is past the joint planner's bound",
+            a.name
+        );
     }
     if let Some(t) = args.threads {
         rayon::ThreadPoolBuilder::new()
@@ -129,7 +149,12 @@ fn foraging<T: fedaif::testbed::Testbed<Config = fedaif::testbed::foraging::Fora
             .map(|(a, t)| (a.as_str(), t.as_slice()))
     };
     let mut pairs = Vec::new();
-    for (a, b) in [("NF-NP", "CF-NP"), ("CF-NP", "CF-CP-exact"), ("NF-NP", "CF-CP-exact")] {
+    for (a, b) in [
+        ("NF-NP", "CF-NP"),
+        ("CF-NP", "CF-CP-exact"),
+        ("NF-NP", "CF-CP-exact"),
+        ("CF-CP-exact", "CF-JP"),
+    ] {
         if let (Some(x), Some(y)) = (get(a), get(b)) {
             pairs.push(paired("reward", x, y, |t| t.reward));
             pairs.push(paired("co-target", x, y, |t| t.co_sense));

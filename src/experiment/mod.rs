@@ -31,6 +31,9 @@ pub struct Arm {
     pub planning: Planning,
     /// Plans with the true parameters (the Oracle arm).
     pub oracle: bool,
+    /// Centralized joint enumeration of one candidate per robot (`FUSION-JP`), the
+    /// in-process upper bound over the same policy space (Sec. 8.2); never a team arm.
+    pub joint: bool,
 }
 
 /// A channel the experiments can switch off (Remark 2 ablation).
@@ -57,12 +60,13 @@ pub const STANDARD_ARMS: [&str; 8] = [
 /// Why an arm name was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error(
-    "unknown arm {0:?}: expected Local, Oracle, Oracle-NP, or FUSION-PLAN with FUSION in NF, CF, CI and PLAN in NP, CP-mean, CP-exact"
+    "unknown arm {0:?}: expected Local, Oracle, Oracle-NP, or FUSION-PLAN with FUSION in NF, CF, CI and PLAN in NP, CP-mean, CP-exact, JP"
 )]
 pub struct UnknownArm(pub String);
 
 impl Arm {
-    /// Parse an arm name such as "CF-CP-exact", "NF-NP", "CI-CP-mean", "Local", "Oracle"
+    /// Parse an arm name such as "CF-CP-exact", "NF-NP", "CI-CP-mean", "CF-JP" (joint
+    /// enumeration, in-process only), "Local", "Oracle"
     /// (true qualities known, pragmatic planning only: coordinated through the
     /// anticipated consumption, no epistemic term) or "Oracle-NP" (true qualities known,
     /// every robot planning alone); `ablate` switches one channel off in the coordinated
@@ -108,6 +112,7 @@ impl Arm {
                     "NP" => Planning::Naive,
                     "CP-mean" => cp(EpistemicMode::Mean),
                     "CP-exact" | "CP" => cp(EpistemicMode::Exact),
+                    "JP" => Planning::Naive,
                     _ => return Err(UnknownArm(name.into())),
                 };
                 (Some(fusion), planning, false)
@@ -118,6 +123,7 @@ impl Arm {
             fusion,
             planning,
             oracle,
+            joint: name.ends_with("-JP"),
         })
     }
 

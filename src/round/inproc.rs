@@ -108,6 +108,42 @@ struct Team<'a, T: Testbed> {
     trace: &'a mut dyn FnMut(&RoundTrace<T::Action>),
 }
 
+/// Most assignments a joint-enumeration round evaluates (the arm panics past it: the
+/// caller sizes the experiment, as the paper does not run joint enumeration at n = 6).
+pub const MAX_JOINT_ASSIGNMENTS: u64 = 1 << 20;
+
+impl<T: Testbed> Team<'_, T> {
+    /// Centralized joint enumeration: every active robot's candidates under its own
+    /// (shared) belief and resources, the best assignment by the testbed's team value plus
+    /// the joint gain, each robot adopting its part.
+    fn plan_jointly(&mut self, info: &RoundInfo) {
+        let lead = &self.agents[info.active[0]].member;
+        let (eta, rho) = (lead.eta().to_vec(), lead.resources().to_vec());
+        let family = lead.family().clone();
+        let w = self.arm.naive_config().epistemic_weight;
+        let cands: Vec<Vec<crate::plan::Candidate<PlanOf<T>>>> = info
+            .active
+            .iter()
+            .map(|&i| {
+                let m = &self.agents[i].member;
+                self.agents[i].model.candidates(info.t0, m.eta(), m.resources())
+            })
+            .collect();
+        let choice = {
+            let models: Vec<&T::Model> = info.active.iter().map(|&i| &self.agents[i].model).collect();
+            let tv = |a: &[&crate::plan::Candidate<PlanOf<T>>]| T::team_value(&models, &eta, &rho, a);
+            crate::plan::joint_enumeration(&family, &eta, &cands, &tv, w, MAX_JOINT_ASSIGNMENTS)
+                .expect("joint enumeration within MAX_JOINT_ASSIGNMENTS")
+                .choice
+        };
+        for (k, &i) in info.active.iter().enumerate() {
+            let policy = cands[k][choice[k]].policy;
+            self.agents[i].model.adopt(policy, info.t0);
+            self.commitments.push((i, policy));
+        }
+    }
+}
+
 impl<T: Testbed> Parties<T> for Team<'_, T> {
     type Error = std::convert::Infallible;
 
@@ -121,6 +157,12 @@ impl<T: Testbed> Parties<T> for Team<'_, T> {
         let mut messages: Vec<AnticipatedMessage<PlanOf<T>>> = Vec::new();
         self.commitments.clear();
         self.taken.clear();
+        if self.arm.joint {
+            self.plan_jointly(info);
+            self.sums.plan_us += started.elapsed().as_secs_f64() * 1e6;
+            self.sums.plan_rounds += 1;
+            return Ok(());
+        }
         for &i in if coordinated { &info.order } else { &info.active } {
             let c = self.agents[i].plan(&messages);
             self.commitments.push((i, c.candidate.policy));

@@ -91,6 +91,12 @@ impl<T: Testbed> TeamSpec<T> {
                 "a team shares beliefs and never sees the truth",
             ));
         }
+        if arm.joint {
+            return Err(SpecError::ArmNotForTeam(
+                arm.name,
+                "joint enumeration is a centralized in-process baseline",
+            ));
+        }
         if settings.tolerant && arm.fusion != Some(crate::fusion::FusionRule::Exact) {
             return Err(SpecError::ArmNotForTeam(
                 arm.name,

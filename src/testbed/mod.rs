@@ -171,6 +171,21 @@ pub trait Testbed: Sized + Send + Sync + 'static {
         }
     }
 
+    /// The task value of an assignment of one candidate per robot (`models` and
+    /// `assignment` of the active robots in id order, rolled out under the shared `eta`
+    /// and `rho`), for centralized joint enumeration. The default adds the candidates'
+    /// values; a testbed whose robots compete for a reward says otherwise (e.g. the
+    /// first arrival collects).
+    fn team_value(
+        models: &[&Self::Model],
+        eta: &[f64],
+        rho: &[f64],
+        assignment: &[&Candidate<<Self::Family as crate::family::ConjugateFamily>::Plan>],
+    ) -> f64 {
+        let _ = (models, eta, rho);
+        assignment.iter().map(|c| c.value).sum()
+    }
+
     /// A one-line description of an instance, for reports (e.g. "RockSample 7x8").
     fn describe(cfg: &Self::Config) -> String {
         let _ = cfg;

@@ -18,6 +18,7 @@ pub struct Forager {
     pos: Cell,
     target: Option<usize>,
     touched: Vec<bool>,
+    t0: u32,
 }
 
 impl Forager {
@@ -29,6 +30,7 @@ impl Forager {
             layout,
             pos: start,
             target: None,
+            t0: 0,
         }
     }
 
@@ -130,7 +132,54 @@ impl Forager {
         out
     }
 
-    fn begin(&mut self, state: &Cell) {
+    /// The team task value of an assignment of one candidate per robot (`models` in id
+    /// order), for joint enumeration: every robot pays its moves; of the robots that
+    /// target one site the nearest (ties: the lowest id) collects it (binary), or the
+    /// site is harvested from the earliest arrival to the horizon (Dirichlet).
+    pub fn team_value<P>(models: &[&Forager], eta: &[f64], rho: &[f64], assignment: &[&Candidate<P>]) -> f64 {
+        let Some(first) = models.first() else {
+            return 0.0;
+        };
+        let cfg = &first.cfg;
+        let mut best: Vec<Option<i32>> = vec![None; cfg.sites];
+        let mut cost = 0.0;
+        for (m, c) in models.iter().zip(assignment) {
+            if c.policy >= cfg.sites {
+                continue;
+            }
+            let d = manhattan(m.pos, m.layout.sites[c.policy]);
+            cost += cfg.step_cost * f64::from(d);
+            let slot = &mut best[c.policy];
+            if slot.is_none_or(|b| d < b) {
+                *slot = Some(d);
+            }
+        }
+        let left = first.remaining(first.t0);
+        let mut value = -cost;
+        for (s, d) in best.iter().enumerate() {
+            let Some(d) = *d else { continue };
+            let avail = rho[s].clamp(0.0, 1.0);
+            value += match cfg.variant {
+                super::Variant::Binary => {
+                    let p = if s == 0 { 1.0 } else { sigmoid(eta[s - 1]) };
+                    avail * p * cfg.apple_reward
+                }
+                super::Variant::Dirichlet => {
+                    let y = if s == 0 {
+                        2.0
+                    } else {
+                        let a = &eta[3 * (s - 1)..3 * s];
+                        (a[1] + 2.0 * a[2]) / a.iter().sum::<f64>()
+                    };
+                    avail * f64::from(left + 1 - d.max(1)) * cfg.apple_reward * y
+                }
+            };
+        }
+        value
+    }
+
+    fn begin(&mut self, t0: u32, state: &Cell) {
+        self.t0 = t0;
         self.pos = *state;
         self.target = None;
         self.touched.iter_mut().for_each(|s| *s = false);
@@ -152,8 +201,8 @@ impl Forager {
 }
 
 impl RobotModel<ForagingBinary> for Forager {
-    fn begin_round(&mut self, _t0: u32, state: &Cell) {
-        self.begin(state);
+    fn begin_round(&mut self, t0: u32, state: &Cell) {
+        self.begin(t0, state);
     }
 
     fn candidates(&self, t: u32, eta: &[f64], rho: &[f64]) -> Vec<Candidate<FinitePlan>> {
@@ -198,8 +247,8 @@ impl RobotModel<ForagingBinary> for Forager {
 }
 
 impl RobotModel<ForagingDirichlet> for Forager {
-    fn begin_round(&mut self, _t0: u32, state: &Cell) {
-        self.begin(state);
+    fn begin_round(&mut self, t0: u32, state: &Cell) {
+        self.begin(t0, state);
     }
 
     fn candidates(&self, t: u32, eta: &[f64], rho: &[f64]) -> Vec<Candidate<DirichletPlan>> {

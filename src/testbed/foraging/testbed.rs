@@ -136,6 +136,16 @@ impl Testbed for ForagingBinary {
     fn describe(cfg: &ForagingConfig) -> String {
         describe(cfg)
     }
+
+    /// The nearest of the robots targeting a site collects it (ties: the lowest id).
+    fn team_value(
+        models: &[&Forager],
+        eta: &[f64],
+        rho: &[f64],
+        assignment: &[&crate::plan::Candidate<<Self::Family as crate::family::ConjugateFamily>::Plan>],
+    ) -> f64 {
+        Forager::team_value(models, eta, rho, assignment)
+    }
 }
 
 impl Testbed for ForagingDirichlet {
@@ -200,6 +210,16 @@ impl Testbed for ForagingDirichlet {
 
     fn describe(cfg: &ForagingConfig) -> String {
         describe(cfg)
+    }
+
+    /// The nearest of the robots targeting a site collects it (ties: the lowest id).
+    fn team_value(
+        models: &[&Forager],
+        eta: &[f64],
+        rho: &[f64],
+        assignment: &[&crate::plan::Candidate<<Self::Family as crate::family::ConjugateFamily>::Plan>],
+    ) -> f64 {
+        Forager::team_value(models, eta, rho, assignment)
     }
 }
 
