@@ -14,6 +14,7 @@
 //! Adding a testbed: a folder `src/testbed/NAME/` that implements [`Testbed`], and one
 //! line in [`TestbedName`] (and its dispatch in `runtime::launcher` and the command line).
 
+pub mod foraging;
 pub mod rocksample;
 
 use crate::family::SparseVec;
@@ -170,6 +171,21 @@ pub trait Testbed: Sized + Send + Sync + 'static {
         }
     }
 
+    /// The task value of an assignment of one candidate per robot (`models` and
+    /// `assignment` of the active robots in id order, rolled out under the shared `eta`
+    /// and `rho`), for centralized joint enumeration. The default adds the candidates'
+    /// values; a testbed whose robots compete for a reward says otherwise (e.g. the
+    /// first arrival collects).
+    fn team_value(
+        models: &[&Self::Model],
+        eta: &[f64],
+        rho: &[f64],
+        assignment: &[&Candidate<<Self::Family as crate::family::ConjugateFamily>::Plan>],
+    ) -> f64 {
+        let _ = (models, eta, rho);
+        assignment.iter().map(|c| c.value).sum()
+    }
+
     /// A one-line description of an instance, for reports (e.g. "RockSample 7x8").
     fn describe(cfg: &Self::Config) -> String {
         let _ = cfg;
@@ -291,6 +307,10 @@ macro_rules! testbeds {
 testbeds! {
     /// Cooperative RockSample (Sec. 8.1).
     Rocksample => rocksample::RockSample,
+    /// Foraging, binary variant (Sec. 8.2).
+    Foraging => foraging::ForagingBinary,
+    /// Foraging, Dirichlet variant (Sec. 8.2).
+    ForagingDirichlet => foraging::ForagingDirichlet,
 }
 
 impl TestbedName {
