@@ -41,7 +41,7 @@ pub fn print_report<T: Testbed>(out: &mut dyn Write, spec: &TeamSpec<T>, r: &Wor
     for e in &r.episodes {
         writeln!(
             out,
-            "  trial {:>4}: reward {:>7.2}, {} rounds, KL(central || robot) {:.3e}",
+            "  trial {:>4}: reward {:>7.2}, {} rounds, KL(robot || central) {:.3e}",
             e.trial, e.reward, e.rounds, e.kl
         )?;
     }
