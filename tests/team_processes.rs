@@ -511,6 +511,7 @@ fn soak_with_losses_delays_duplicates_and_a_killed_robot() {
 /// `--json` into a directory that does not exist yet creates it and writes the results.
 #[test]
 fn unwritable_outputs_are_refused_before_the_team_starts() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = std::env::temp_dir().join(format!("fedaif-out-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
@@ -547,4 +548,90 @@ fn unwritable_outputs_are_refused_before_the_team_starts() {
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&good).unwrap()).unwrap();
     assert_eq!(report["episodes"].as_array().unwrap().len(), 1);
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Every registered testbed as a team of real processes over iceoryx2 equals its
+/// in-process run of the same seed: rewards, every robot's actions, and the final
+/// natural parameters bit for bit (f64 encoding).
+#[test]
+fn every_testbed_as_processes_equals_its_in_process_run() {
+    use fedaif::testbed::{Testbed, TestbedArgs, TestbedName, Visit};
+
+    struct Check<'a>(&'a Path);
+    impl Visit for Check<'_> {
+        type Out = ();
+        fn visit<T: Testbed>(self) {
+            let json = self.0.join(format!("{}.json", T::NAME));
+            let run = format!("every-{}-{}", T::NAME, std::process::id());
+            let mut child = team(
+                &run,
+                &[
+                    "--testbed",
+                    T::NAME,
+                    "--episodes",
+                    "2",
+                    "--json",
+                    json.to_str().unwrap(),
+                ],
+            )
+            .stdout(Stdio::null())
+            .spawn()
+            .unwrap();
+            let status = wait_with_deadline(&mut child, Duration::from_secs(60), "the team");
+            assert!(status.success(), "{}: {status}", T::NAME);
+            let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+            // The launcher's defaults, as `team` above passes them.
+            let cfg = T::configure(&TestbedArgs {
+                map: "7x8".into(),
+                robots: 3,
+                prior_logodds: 0.0,
+            })
+            .unwrap();
+            let arm = Arm::parse("CF-CP-exact", None).unwrap();
+            assert_eq!(report["episodes"].as_array().unwrap().len(), 2, "{}", T::NAME);
+            for ep in report["episodes"].as_array().unwrap() {
+                let trial = ep["trial"].as_u64().unwrap();
+                let mut traces = Vec::new();
+                let m = fedaif::round::run_trial_traced::<T>(&cfg, 3, trial, &arm, &mut |r| traces.push(r.clone()));
+                assert_eq!(ep["reward"].as_f64().unwrap(), m.reward, "{} trial {trial}", T::NAME);
+                for robot in 0..3 {
+                    let want: Vec<String> = traces
+                        .iter()
+                        .flat_map(|r| r.actions.iter())
+                        .filter(|(i, _, _)| *i == robot)
+                        .map(|(_, t, a)| format!("{t}:{a:?}"))
+                        .collect();
+                    let got: Vec<String> = ep["actions"][robot]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|v| v.as_str().unwrap().to_string())
+                        .collect();
+                    assert_eq!(got, want, "{} trial {trial} robot {robot}: actions", T::NAME);
+                    let eta: Vec<f64> = ep["final_eta"][robot]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|v| v.as_f64().unwrap())
+                        .collect();
+                    assert_eq!(
+                        eta,
+                        traces.last().unwrap().eta[robot],
+                        "{} trial {trial} robot {robot}",
+                        T::NAME
+                    );
+                }
+            }
+        }
+    }
+
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iox_files();
+    let dir = std::env::temp_dir().join(format!("fedaif-every-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for &t in TestbedName::ALL {
+        t.visit(Check(&dir));
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert_eq!(iox_files(), before, "iceoryx2 files left behind");
 }
