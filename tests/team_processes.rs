@@ -230,8 +230,14 @@ fn a_dead_robot_is_reported_and_the_next_run_cleans_up_after_sigkill() {
             kill(p, 9);
         }
     }
+    let crashed_launcher = crash.id();
     kill(crash.id() as i32, 9);
     wait_with_deadline(&mut crash, Duration::from_secs(5), "the killed launcher");
+    let spec_file = std::env::temp_dir().join(format!("fedaif-{crashed_launcher}-{run2}.spec.json"));
+    assert!(
+        spec_file.exists(),
+        "the killed launcher's specification file is left for the next run"
+    );
     let deadline = Instant::now() + Duration::from_secs(5);
     while !pids_with(&format!("--run {run2}")).is_empty() {
         assert!(Instant::now() < deadline, "killed processes still listed");
@@ -248,6 +254,10 @@ fn a_dead_robot_is_reported_and_the_next_run_cleans_up_after_sigkill() {
     let status = wait_with_deadline(&mut next, Duration::from_secs(60), "the run after the crash");
     assert!(status.success(), "{status}");
     assert_eq!(iox_files(), before, "stale iceoryx2 files were not cleaned up");
+    assert!(
+        !spec_file.exists(),
+        "the next run did not remove the killed launcher's specification file"
+    );
 }
 
 #[test]

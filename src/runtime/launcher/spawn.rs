@@ -1,6 +1,6 @@
 //! Starting, watching and stopping the processes of a team.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -133,8 +133,11 @@ impl Team {
             what: "finding this executable to start the world and the robots".into(),
             source,
         })?;
-        // The children read the team from one file: the specification as validated here.
-        let spec_path = std::env::temp_dir().join(format!("fedaif-{run}.spec.json"));
+        // The children read the team from one file: the specification as validated here,
+        // named by the launcher's pid so that a later launcher can remove it if this one
+        // is killed before it removes the file itself.
+        remove_stale_spec_files();
+        let spec_path = std::env::temp_dir().join(format!("fedaif-{}-{run}.spec.json", std::process::id()));
         let file = SpecFile {
             testbed: TestbedName::parse(T::NAME)?,
             spec: serde_json::from_str(&spec.to_json()).expect("a specification is JSON"),
@@ -305,6 +308,30 @@ fn supervise(team: &Team, parties: &mut [Party], stop: &AtomicBool, soaker: &mut
         }
         soaker.tick(team, parties)?;
         std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Remove the specification files of launchers that are no longer running (killed
+/// before they could remove their own): `fedaif-<pid>-<run>.spec.json` in the temporary
+/// directory, whose `<pid>` has no process. A live launcher's file is never touched.
+fn remove_stale_spec_files() {
+    let Ok(entries) = std::fs::read_dir(std::env::temp_dir()) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let Some(rest) = name.to_str().and_then(|n| n.strip_prefix("fedaif-")) else {
+            continue;
+        };
+        if !rest.ends_with(".spec.json") {
+            continue;
+        }
+        let Some(pid) = rest.split('-').next().and_then(|p| p.parse::<u32>().ok()) else {
+            continue;
+        };
+        if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+            let _ = std::fs::remove_file(e.path());
+        }
     }
 }
 
