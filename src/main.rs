@@ -130,36 +130,24 @@ fn foraging<T: fedaif::testbed::Testbed<Config = fedaif::testbed::foraging::Fora
             a.name
         );
     }
-    if let Some(t) = args.threads {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t.max(1))
-            .build_global()
-            .context("setting up the thread pool")?;
-    }
-    let started = std::time::Instant::now();
-    let results = run_paired(args.trials, &arms, !args.quiet, |trial, arm| {
-        fedaif::round::run_trial::<T>(&cfg, args.seed, trial, arm)
-    });
-    let elapsed = started.elapsed();
-    let summaries: Vec<_> = results.iter().map(|(a, t)| summarize(a, t)).collect();
-    let get = |name: &str| {
-        results
-            .iter()
-            .find(|(a, _)| a == name)
-            .map(|(a, t)| (a.as_str(), t.as_slice()))
-    };
-    let mut pairs = Vec::new();
-    for (a, b) in [
-        ("NF-NP", "CF-NP"),
-        ("CF-NP", "CF-CP-exact"),
-        ("NF-NP", "CF-CP-exact"),
-        ("CF-CP-exact", "CF-JP"),
-    ] {
-        if let (Some(x), Some(y)) = (get(a), get(b)) {
-            pairs.push(paired("reward", x, y, |t| t.reward));
-            pairs.push(paired("co-target", x, y, |t| t.co_sense));
-        }
-    }
+    let ran = run_arms::<T>(
+        &cfg,
+        &arms,
+        (args.trials, args.seed, args.threads, args.quiet),
+        &[
+            ("NF-NP", "CF-NP"),
+            ("CF-NP", "CF-CP-exact"),
+            ("NF-NP", "CF-CP-exact"),
+            ("CF-CP-exact", "CF-JP"),
+        ],
+        "co-target",
+    )?;
+    let Ran {
+        results,
+        summaries,
+        pairs,
+        elapsed,
+    } = ran;
     println!(
         "{}, n = {}, horizon {}, {} paired trials, seed {}{}",
         T::describe(&cfg),
@@ -249,38 +237,26 @@ fn rocksample(args: RockSampleArgs) -> anyhow::Result<()> {
         .iter()
         .map(|n| Arm::parse(n.trim(), args.ablate))
         .collect::<Result<_, _>>()?;
-    if let Some(t) = args.threads {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t.max(1))
-            .build_global()
-            .context("setting up the thread pool")?;
-    }
-    let started = std::time::Instant::now();
-    let results = run_paired(args.trials, &arms, !args.quiet, |trial, arm| {
-        fedaif::experiment::rocksample::run_trial(&cfg, args.seed, trial, arm)
-    });
-    let elapsed = started.elapsed();
-    let summaries: Vec<_> = results.iter().map(|(a, t)| summarize(a, t)).collect();
-    let get = |name: &str| {
-        results
-            .iter()
-            .find(|(a, _)| a == name)
-            .map(|(a, t)| (a.as_str(), t.as_slice()))
-    };
-    let mut pairs = Vec::new();
-    for (a, b) in [
-        ("NF-NP", "CF-NP"),
-        ("CF-NP", "CF-CP-exact"),
-        ("CF-NP", "CF-CP-mean"),
-        ("CF-CP-mean", "CF-CP-exact"),
-        ("NF-NP", "NF-CP-exact"),
-        ("NF-CP-exact", "CF-CP-exact"),
-    ] {
-        if let (Some(x), Some(y)) = (get(a), get(b)) {
-            pairs.push(paired("reward", x, y, |t| t.reward));
-            pairs.push(paired("co-sense", x, y, |t| t.co_sense));
-        }
-    }
+    let ran = run_arms::<RockSample>(
+        &cfg,
+        &arms,
+        (args.trials, args.seed, args.threads, args.quiet),
+        &[
+            ("NF-NP", "CF-NP"),
+            ("CF-NP", "CF-CP-exact"),
+            ("CF-NP", "CF-CP-mean"),
+            ("CF-CP-mean", "CF-CP-exact"),
+            ("NF-NP", "NF-CP-exact"),
+            ("NF-CP-exact", "CF-CP-exact"),
+        ],
+        "co-sense",
+    )?;
+    let Ran {
+        results,
+        summaries,
+        pairs,
+        elapsed,
+    } = ran;
     println!(
         "RS({size},{rocks}), n = {}, {} paired trials, seed {}, prior log-odds {}{}",
         args.robots,
@@ -309,6 +285,57 @@ fn rocksample(args: RockSampleArgs) -> anyhow::Result<()> {
         eprintln!("wrote {}/trials.csv and summary.json", dir.display());
     }
     Ok(())
+}
+
+/// The outcome of an experiment's paired trials.
+struct Ran {
+    results: Vec<(String, Vec<fedaif::experiment::TrialMetrics>)>,
+    summaries: Vec<fedaif::experiment::report::ArmSummary>,
+    pairs: Vec<fedaif::experiment::report::Paired>,
+    elapsed: std::time::Duration,
+}
+
+/// Run `trials` paired trials of `arms` on testbed `T` under `seed` (on `threads` worker
+/// threads when given; a progress bar unless `quiet`), summarize each arm, and compare
+/// each pair of `compare` present by reward and by the co-observation count (`co`).
+fn run_arms<T: fedaif::testbed::Testbed>(
+    cfg: &T::Config,
+    arms: &[Arm],
+    (trials, seed, threads, quiet): (u64, u64, Option<usize>, bool),
+    compare: &[(&str, &str)],
+    co: &str,
+) -> anyhow::Result<Ran> {
+    if let Some(t) = threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t.max(1))
+            .build_global()
+            .context("setting up the thread pool")?;
+    }
+    let started = std::time::Instant::now();
+    let results = run_paired(trials, arms, !quiet, |trial, arm| {
+        fedaif::round::run_trial::<T>(cfg, seed, trial, arm)
+    });
+    let elapsed = started.elapsed();
+    let summaries = results.iter().map(|(a, t)| summarize(a, t)).collect();
+    let get = |name: &str| {
+        results
+            .iter()
+            .find(|(a, _)| a == name)
+            .map(|(a, t)| (a.as_str(), t.as_slice()))
+    };
+    let mut pairs = Vec::new();
+    for &(a, b) in compare {
+        if let (Some(x), Some(y)) = (get(a), get(b)) {
+            pairs.push(paired("reward", x, y, |t| t.reward));
+            pairs.push(paired(co, x, y, |t| t.co_sense));
+        }
+    }
+    Ok(Ran {
+        results,
+        summaries,
+        pairs,
+        elapsed,
+    })
 }
 
 fn run() -> anyhow::Result<ExitCode> {
