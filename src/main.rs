@@ -163,6 +163,18 @@ fn foraging<T: fedaif::testbed::Testbed<Config = fedaif::testbed::foraging::Fora
         let rate: Vec<f64> = t.iter().map(|m| m.co_sense / m.episode_steps.max(1.0)).collect();
         println!("  {a:<13} {:.3}", rate.iter().sum::<f64>() / rate.len() as f64);
     }
+    let measured: Vec<_> = summaries.iter().filter(|s| s.optimum_fraction.is_some()).collect();
+    if !measured.is_empty() {
+        println!("\nround-optimal team objective attained by sequential commitment (joint enumeration of each round):");
+        for s in measured {
+            println!(
+                "  {:<13} {:.3} over {} rounds",
+                s.arm,
+                s.optimum_fraction.unwrap_or(f64::NAN),
+                s.optimum_rounds
+            );
+        }
+    }
     if !pairs.is_empty() {
         println!("\npaired differences (treatment − baseline):");
         print!("{}", comparisons(&pairs));

@@ -176,6 +176,12 @@ pub struct TrialMetrics {
     pub realized_payload: f64,
     /// Mean on-wire bytes per realized message.
     pub realized_wire: f64,
+    /// Sum over the measured rounds of the fraction of the round-optimal team objective
+    /// that sequential commitment attained (coordinated arms with exact fusion, where
+    /// joint enumeration of the round is small enough; see `round::inproc`).
+    pub optimum_fraction: f64,
+    /// Number of rounds measured for `optimum_fraction`.
+    pub optimum_rounds: f64,
 }
 
 /// Run `trials` paired trials of every arm with `run(trial, arm)`, in parallel over

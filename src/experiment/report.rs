@@ -40,6 +40,12 @@ pub struct ArmSummary {
     pub realized_payload: f64,
     /// On-wire bytes per realized message.
     pub realized_wire: f64,
+    /// Fraction of the round-optimal team objective that sequential commitment
+    /// attained, pooled over every measured round of every trial (`None` where no round
+    /// was measured: naive, joint and inexact-fusion arms, or teams too large to enumerate).
+    pub optimum_fraction: Option<f64>,
+    /// Number of rounds behind `optimum_fraction`.
+    pub optimum_rounds: f64,
 }
 
 /// A paired comparison `b − a` of one metric.
@@ -87,6 +93,11 @@ pub fn summarize(arm: &str, trials: &[TrialMetrics]) -> ArmSummary {
         anticipated_wire: weighted(trials, |t| t.anticipated_msgs, |t| t.anticipated_wire),
         realized_payload: weighted(trials, |t| t.realized_msgs, |t| t.realized_payload),
         realized_wire: weighted(trials, |t| t.realized_msgs, |t| t.realized_wire),
+        optimum_fraction: {
+            let rounds: f64 = trials.iter().map(|t| t.optimum_rounds).sum();
+            (rounds > 0.0).then(|| trials.iter().map(|t| t.optimum_fraction).sum::<f64>() / rounds)
+        },
+        optimum_rounds: trials.iter().map(|t| t.optimum_rounds).sum(),
     }
 }
 
@@ -222,9 +233,9 @@ pub fn write_outputs(
 mod tests {
     use super::*;
 
-    /// The columns of `trials.csv` as the hand-written writer had them; readers of the
-    /// file depend on them.
-    const HEADER: &str = "arm,trial,reward,co_sense,kl,kl_reverse,fusion_error,belief_accuracy,episode_steps,plan_us,anticipated_msgs,anticipated_payload,anticipated_wire,realized_msgs,realized_payload,realized_wire";
+    /// The columns of `trials.csv` as the hand-written writer had them (and the two
+    /// round-optimum columns appended since); readers of the file depend on them.
+    const HEADER: &str = "arm,trial,reward,co_sense,kl,kl_reverse,fusion_error,belief_accuracy,episode_steps,plan_us,anticipated_msgs,anticipated_payload,anticipated_wire,realized_msgs,realized_payload,realized_wire,optimum_fraction,optimum_rounds";
 
     fn metrics(trial: u64, x: f64) -> TrialMetrics {
         TrialMetrics {
@@ -243,10 +254,12 @@ mod tests {
             realized_msgs: f64::MIN_POSITIVE,
             realized_payload: f64::MAX,
             realized_wire: 1.0 / 3.0,
+            optimum_fraction: 2.5,
+            optimum_rounds: 3.0,
         }
     }
 
-    fn fields(t: &TrialMetrics) -> [f64; 15] {
+    fn fields(t: &TrialMetrics) -> [f64; 17] {
         [
             t.trial as f64,
             t.reward,
@@ -263,6 +276,8 @@ mod tests {
             t.realized_msgs,
             t.realized_payload,
             t.realized_wire,
+            t.optimum_fraction,
+            t.optimum_rounds,
         ]
     }
 

@@ -33,6 +33,9 @@ pub struct RoundTrace<A> {
     pub actions: Vec<(usize, u32, A)>,
     /// Discounted team reward so far.
     pub reward: f64,
+    /// The fraction of the round-optimal team objective that sequential commitment
+    /// attained in this round, where it was measured (see [`TrialMetrics`]'s field).
+    pub optimum_fraction: Option<f64>,
 }
 
 /// Payload and on-wire bytes of a message made of blocks with these entry counts (f32).
@@ -95,6 +98,8 @@ struct Sums {
     real_payload: usize,
     real_wire: usize,
     real_msgs: usize,
+    opt_fraction: f64,
+    opt_rounds: usize,
 }
 
 struct Team<'a, T: Testbed> {
@@ -105,6 +110,7 @@ struct Team<'a, T: Testbed> {
     sums: Sums,
     commitments: Vec<(usize, usize)>,
     taken: Vec<(usize, u32, T::Action)>,
+    fraction: Option<f64>,
     trace: &'a mut dyn FnMut(&RoundTrace<T::Action>),
 }
 
@@ -112,35 +118,72 @@ struct Team<'a, T: Testbed> {
 /// caller sizes the experiment, as the paper does not run joint enumeration at n = 6).
 pub const MAX_JOINT_ASSIGNMENTS: u64 = 1 << 20;
 
+/// Most assignments per round for which a coordinated arm also measures the fraction of
+/// the round optimum that sequential commitment attains (an extra joint enumeration per
+/// round, outside the planning time): (sites + 1)^n ≤ 10^4 covers foraging up to n = 5.
+pub const MAX_OPTIMUM_CHECK: u64 = 10_000;
+
+/// Every active robot's candidates at the round start and the joint optimum over them.
+type JointRound<P> = (Vec<Vec<crate::plan::Candidate<P>>>, crate::plan::JointOptimum);
+
 impl<T: Testbed> Team<'_, T> {
-    /// Centralized joint enumeration: every active robot's candidates under its own
-    /// (shared) belief and resources, the best assignment by the testbed's team value plus
-    /// the joint gain, each robot adopting its part.
-    fn plan_jointly(&mut self, info: &RoundInfo) {
+    /// Centralized joint enumeration over every active robot's candidates under the
+    /// shared belief and resources (those of the first active robot), scoring an
+    /// assignment by the testbed's team value plus `w` times the joint gain; `None` past
+    /// `bound` assignments.
+    fn joint_round(&self, info: &RoundInfo, w: f64, bound: u64) -> Option<JointRound<PlanOf<T>>> {
         let lead = &self.agents[info.active[0]].member;
-        let (eta, rho) = (lead.eta().to_vec(), lead.resources().to_vec());
-        let family = lead.family().clone();
-        let w = self.arm.naive_config().epistemic_weight;
+        let (eta, rho) = (lead.eta(), lead.resources());
         let cands: Vec<Vec<crate::plan::Candidate<PlanOf<T>>>> = info
             .active
             .iter()
-            .map(|&i| {
-                let m = &self.agents[i].member;
-                self.agents[i].model.candidates(info.t0, m.eta(), m.resources())
-            })
+            .map(|&i| self.agents[i].model.candidates(info.t0, eta, rho))
             .collect();
-        let choice = {
-            let models: Vec<&T::Model> = info.active.iter().map(|&i| &self.agents[i].model).collect();
-            let tv = |a: &[&crate::plan::Candidate<PlanOf<T>>]| T::team_value(&models, &eta, &rho, a);
-            crate::plan::joint_enumeration(&family, &eta, &cands, &tv, w, MAX_JOINT_ASSIGNMENTS)
-                .expect("joint enumeration within MAX_JOINT_ASSIGNMENTS")
-                .choice
-        };
+        let models: Vec<&T::Model> = info.active.iter().map(|&i| &self.agents[i].model).collect();
+        let tv = |a: &[&crate::plan::Candidate<PlanOf<T>>]| T::team_value(&models, eta, rho, a);
+        let best = crate::plan::joint_enumeration(lead.family(), eta, &cands, &tv, w, bound)?;
+        Some((cands, best))
+    }
+
+    /// The joint arm: every active robot adopts its part of the round optimum.
+    fn plan_jointly(&mut self, info: &RoundInfo) {
+        let w = self.arm.naive_config().epistemic_weight;
+        let (cands, best) = self
+            .joint_round(info, w, MAX_JOINT_ASSIGNMENTS)
+            .expect("joint enumeration within MAX_JOINT_ASSIGNMENTS");
         for (k, &i) in info.active.iter().enumerate() {
-            let policy = cands[k][choice[k]].policy;
+            let policy = cands[k][best.choice[k]].policy;
             self.agents[i].model.adopt(policy, info.t0);
             self.commitments.push((i, policy));
         }
+    }
+
+    /// For a coordinated arm with exact fusion (one shared belief): the team objective of
+    /// the assignment sequential commitment just made, over the round optimum of joint
+    /// enumeration on the same candidates and objective (the arm's epistemic weight, 0
+    /// with the epistemic channel off). Skipped (no sample) past [`MAX_OPTIMUM_CHECK`]
+    /// assignments, when the optimum is not positive, or when a committed policy is not
+    /// among the round-start candidates.
+    fn optimum_fraction(&self, info: &RoundInfo, cfg: &crate::plan::PlanConfig) -> Option<f64> {
+        let w = match cfg.epistemic {
+            crate::plan::EpistemicMode::Off => 0.0,
+            _ => cfg.epistemic_weight,
+        };
+        let (cands, best) = self.joint_round(info, w, MAX_OPTIMUM_CHECK)?;
+        if best.objective <= 0.0 {
+            return None;
+        }
+        let mut chosen = Vec::with_capacity(info.active.len());
+        for (k, &i) in info.active.iter().enumerate() {
+            let &(_, policy) = self.commitments.iter().find(|(r, _)| *r == i)?;
+            chosen.push(cands[k].iter().find(|c| c.policy == policy)?);
+        }
+        let lead = &self.agents[info.active[0]].member;
+        let (eta, rho) = (lead.eta(), lead.resources());
+        let models: Vec<&T::Model> = info.active.iter().map(|&i| &self.agents[i].model).collect();
+        let tv = |a: &[&crate::plan::Candidate<PlanOf<T>>]| T::team_value(&models, eta, rho, a);
+        let seq = crate::plan::round_objective(lead.family(), eta, &chosen, &tv, w);
+        Some(seq / best.objective)
     }
 }
 
@@ -157,6 +200,7 @@ impl<T: Testbed> Parties<T> for Team<'_, T> {
         let mut messages: Vec<AnticipatedMessage<PlanOf<T>>> = Vec::new();
         self.commitments.clear();
         self.taken.clear();
+        self.fraction = None;
         if self.arm.joint {
             self.plan_jointly(info);
             self.sums.plan_us += started.elapsed().as_secs_f64() * 1e6;
@@ -176,6 +220,14 @@ impl<T: Testbed> Parties<T> for Team<'_, T> {
         }
         self.sums.plan_us += started.elapsed().as_secs_f64() * 1e6;
         self.sums.plan_rounds += 1;
+        if let (Planning::Coordinated(cfg), Some(crate::fusion::FusionRule::Exact)) = (&self.arm.planning, self.arm.fusion)
+            && !self.arm.oracle
+            && let Some(f) = self.optimum_fraction(info, cfg)
+        {
+            self.sums.opt_fraction += f;
+            self.sums.opt_rounds += 1;
+            self.fraction = Some(f);
+        }
         Ok(())
     }
 
@@ -239,6 +291,7 @@ impl<T: Testbed> Parties<T> for Team<'_, T> {
             eta: self.agents.iter().map(|a| a.member.eta().to_vec()).collect(),
             actions: std::mem::take(&mut self.taken),
             reward: referee.reward(),
+            optimum_fraction: self.fraction,
         });
         Ok(())
     }
@@ -273,6 +326,7 @@ pub fn run_trial_traced<T: Testbed>(
         sums: Sums::default(),
         commitments: Vec::new(),
         taken: Vec::new(),
+        fraction: None,
         trace,
     };
     let Ok(_rounds) = play_episode(&mut referee, &mut team);
@@ -295,5 +349,7 @@ pub fn run_trial_traced<T: Testbed>(
     m.realized_msgs = s.real_msgs as f64;
     m.realized_payload = s.real_payload as f64 / s.real_msgs.max(1) as f64;
     m.realized_wire = s.real_wire as f64 / s.real_msgs.max(1) as f64;
+    m.optimum_fraction = s.opt_fraction;
+    m.optimum_rounds = s.opt_rounds as f64;
     m
 }

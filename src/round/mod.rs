@@ -21,13 +21,33 @@ pub use member::{Agent, Member, Realized};
 use rand::seq::SliceRandom;
 
 use crate::rng::{ANY_ROBOT, Purpose, stream};
-use crate::testbed::{Outcome, Testbed, TestbedWorld, Timing};
+use crate::testbed::{CommitOrder, Outcome, Testbed, TestbedWorld, Timing};
 
-/// The commitment order of `round`: the active robots, shuffled by the round's stream.
+/// The commitment order of `round`: the active robots, shuffled by the round's stream
+/// ([`CommitOrder::PerRound`]).
 pub fn commit_order(seed: u64, trial: u64, round: u32, active: &[usize]) -> Vec<usize> {
     let mut order = active.to_vec();
     order.shuffle(&mut stream(seed, trial, ANY_ROBOT, round, Purpose::CommitOrder));
     order
+}
+
+impl CommitOrder {
+    /// The commitment order of `round` among the `active` robots of a team of `robots`:
+    /// per round, [`commit_order`]; per episode, one seeded permutation of the whole team
+    /// (the stream of round 0) restricted to the active robots, so robots that finish or
+    /// fail leave the others' relative order unchanged.
+    pub fn order(self, seed: u64, trial: u64, round: u32, robots: usize, active: &[usize]) -> Vec<usize> {
+        match self {
+            CommitOrder::PerRound => commit_order(seed, trial, round, active),
+            CommitOrder::PerEpisode => {
+                let all: Vec<usize> = (0..robots).collect();
+                commit_order(seed, trial, 0, &all)
+                    .into_iter()
+                    .filter(|i| active.contains(i))
+                    .collect()
+            }
+        }
+    }
 }
 
 /// A round as the world announces it.
@@ -124,7 +144,7 @@ impl<T: Testbed> Referee<T> {
             return None;
         }
         self.next_round += 1;
-        let order = commit_order(self.seed, self.trial, round, &active);
+        let order = self.timing.order.order(self.seed, self.trial, round, self.robots, &active);
         Some(RoundInfo {
             round,
             t0,

@@ -100,6 +100,21 @@ pub struct Timing {
     pub period: u32,
     /// Discount γ of the reward.
     pub discount: f64,
+    /// How the commitment order is drawn.
+    pub order: CommitOrder,
+}
+
+/// How the world draws the commitment order of sequential commitment (the paper:
+/// "commitment order is randomized per round" in RockSample; any fixed order keeps the
+/// 1/2 guarantee of a round).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum CommitOrder {
+    /// A fresh seeded shuffle of the active robots every round.
+    PerRound,
+    /// One seeded permutation of the team for the whole episode. For testbeds that
+    /// replan every step: a fresh order every step lets two robots swap targets back and
+    /// forth, each claiming first the site the other was heading to.
+    PerEpisode,
 }
 
 impl Timing {

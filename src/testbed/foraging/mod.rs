@@ -53,9 +53,13 @@
 //! - **Yields** (Dirichlet): `θ_s` from normalized exponential draws of the trial's
 //!   environment stream; the yield of a harvest from the uniform of (seed, trial,
 //!   robot, step).
-//! - **Rounds**: replan and fuse every step (period T = 1); the commitment order is a
-//!   seeded shuffle per round of the active robots (as for every testbed,
-//!   [`crate::round::commit_order`]); every robot acts at every step.
+//! - **Rounds**: replan and fuse every step (period T = 1); every robot acts at every
+//!   step. The commitment order is one seeded permutation of the team per episode
+//!   ([`crate::testbed::CommitOrder::PerEpisode`]), not a fresh shuffle per round as in
+//!   RockSample: with a round of one step, a fresh order lets two robots swap targets
+//!   step after step (each, committing first, claims the site the other was heading
+//!   to). Measured at seed 1, 300 trials, Dirichlet n = 3: CF-CP 143.6 with a fresh
+//!   order per step, 206.5 with one per episode (joint enumeration 221.9).
 //! - **Policies**: per site, "go to the site by the shortest path (x first, then y) and
 //!   forage there", and idle (policy id n); site policy ids are the site indices.
 //!   Binary: only sites not known to be emptied, reachable before the horizon. A robot

@@ -44,6 +44,7 @@ fn timing(cfg: &ForagingConfig) -> Timing {
         horizon: cfg.horizon,
         period: 1,
         discount: 1.0,
+        order: crate::testbed::CommitOrder::PerEpisode,
     }
 }
 
@@ -383,7 +384,7 @@ mod tests {
     fn the_mean_count_increment_is_the_enumerated_conditional_gain() {
         use crate::family::ConjugateFamily;
         use crate::plan::sequential_commitment;
-        use crate::round::{commit_order, run_trial_traced};
+        use crate::round::run_trial_traced;
         let arm = Arm::parse("CF-CP-exact", None).unwrap();
         let plan_cfg = match arm.planning {
             crate::experiment::Planning::Coordinated(c) => c,
@@ -408,7 +409,7 @@ mod tests {
                         .collect();
                     let dyns: Vec<&dyn crate::plan::Rollouts<_>> =
                         rollouts.iter().map(|f| f as &dyn crate::plan::Rollouts<_>).collect();
-                    let order = commit_order(7, trial, r.round, &(0..n).collect::<Vec<_>>());
+                    let order = crate::testbed::CommitOrder::PerEpisode.order(7, trial, r.round, n, &(0..n).collect::<Vec<_>>());
                     assert_eq!(order, r.order);
                     let rho = ForagingDirichlet::resources(&cfg);
                     let plan = sequential_commitment(&family, &eta, &rho, &dyns, &order, r.round, &plan_cfg);
@@ -455,5 +456,45 @@ mod tests {
             }
         }
         assert!(checked > 100, "{checked}");
+    }
+
+    /// Sequential commitment never beats the round optimum of joint enumeration over the
+    /// same candidates and objective (a fraction above 1 would mean the two score
+    /// assignments differently), and attains well above the 1/2 greedy bound in
+    /// aggregate, in both variants at n = 2, 3, 4.
+    #[test]
+    fn sequential_commitment_is_within_the_round_optimum() {
+        fn check<T: Testbed>(n: usize) {
+            let cfg = T::configure(&args(n)).unwrap();
+            let arm = Arm::parse("CF-CP-exact", None).unwrap();
+            let (mut sum, mut rounds, mut traced, mut skipped) = (0.0, 0usize, 0usize, 0usize);
+            for trial in 0..10 {
+                let m = crate::round::run_trial_traced::<T>(&cfg, 5, trial, &arm, &mut |r| {
+                    let Some(f) = r.optimum_fraction else {
+                        skipped += 1;
+                        return;
+                    };
+                    traced += 1;
+                    assert!(f <= 1.0 + 1e-12, "{} n={n} trial {trial} round {}: {f}", T::NAME, r.round);
+                    sum += f;
+                    rounds += 1;
+                });
+                assert_eq!(m.optimum_rounds as usize, traced);
+                traced = 0;
+            }
+            let mean = sum / rounds as f64;
+            // Unmeasured rounds are those whose optimum is 0 (every robot idle: nothing is
+            // left to collect or learn), mostly late in binary episodes.
+            assert!(rounds >= 30, "{} n={n}: {rounds} measured, {skipped} not", T::NAME);
+            assert!(mean > 0.5, "{} n={n}: {mean}", T::NAME);
+            // The naive arm is not measured.
+            let naive = Arm::parse("CF-NP", None).unwrap();
+            let m = run_trial::<T>(&cfg, 5, 0, &naive);
+            assert_eq!(m.optimum_rounds, 0.0);
+        }
+        for n in [2, 3, 4] {
+            check::<ForagingBinary>(n);
+            check::<ForagingDirichlet>(n);
+        }
     }
 }

@@ -89,6 +89,7 @@ impl Testbed for RockSample {
             horizon: cfg.horizon,
             period: cfg.period,
             discount: cfg.discount,
+            order: crate::testbed::CommitOrder::PerRound,
         }
     }
 
