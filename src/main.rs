@@ -59,10 +59,10 @@ struct ForagingArgs {
     #[arg(long, value_enum, default_value_t = Variant::Binary)]
     variant: Variant,
     /// Number of robots n (n sites on a max(3, n + 1) grid).
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = fedaif::runtime::launcher::parse_unsigned::<usize>, allow_hyphen_values = true)]
     robots: usize,
     /// Number of paired trials (the paper: 300, 150 for n >= 4).
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 300, value_parser = fedaif::runtime::launcher::parse_unsigned::<u64>, allow_hyphen_values = true)]
     trials: u64,
     /// Arms to run, comma-separated (default NF-NP, CF-NP, CF-CP-exact, and CF-JP where
     /// joint enumeration takes at most 10^4 assignments per round, n <= 5). Names:
@@ -74,10 +74,10 @@ struct ForagingArgs {
     #[arg(long, value_enum)]
     ablate: Option<Channel>,
     /// Master seed; every trial's streams derive from it.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = fedaif::runtime::launcher::parse_unsigned::<u64>, allow_hyphen_values = true)]
     seed: u64,
     /// Worker threads (default: all cores). The numbers do not depend on it.
-    #[arg(long)]
+    #[arg(long, value_parser = fedaif::runtime::launcher::parse_unsigned::<usize>, allow_hyphen_values = true)]
     threads: Option<usize>,
     /// Write trials.csv and summary.json into this directory.
     #[arg(long)]

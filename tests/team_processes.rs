@@ -273,6 +273,10 @@ fn bad_arguments_are_refused_with_a_message() {
         (vec!["soak", "--drop", "-0.5"], "--drop"),
         (vec!["experiment", "rocksample", "--trials", "0"], "--trials"),
         (vec!["experiment", "rocksample", "--robots", "-2"], "at least 0"),
+        (vec!["experiment", "foraging", "--robots", "-2"], "at least 0"),
+        (vec!["experiment", "foraging", "--trials", "0"], "--trials"),
+        (vec!["team", "--variant", "dirichlet"], "foraging only"),
+        (vec!["team", "--testbed", "foraging", "--variant", "nosuch"], "binary"),
         (vec!["team", "--episodes", "300000000"], "episodes"),
         (vec!["team", "--arm", "Local"], "Local"),
         (vec!["team", "--map", "7x"], "--map"),
@@ -573,17 +577,13 @@ fn every_testbed_as_processes_equals_its_in_process_run() {
         fn visit<T: Testbed>(self) {
             let json = self.0.join(format!("{}.json", T::NAME));
             let run = format!("every-{}-{}", T::NAME, std::process::id());
-            let mut child = team(
-                &run,
-                &[
-                    "--testbed",
-                    T::NAME,
-                    "--episodes",
-                    "2",
-                    "--json",
-                    json.to_str().unwrap(),
-                ],
-            )
+            // The Dirichlet variant is named as a user would: foraging with --variant.
+            let testbed: &[&str] = match T::NAME {
+                "foraging-dirichlet" => &["--testbed", "foraging", "--variant", "dirichlet"],
+                name => &["--testbed", name],
+            };
+            let mut child = team(&run, testbed)
+                .args(["--episodes", "2", "--json", json.to_str().unwrap()])
             .stdout(Stdio::null())
             .spawn()
             .unwrap();

@@ -24,6 +24,10 @@ pub struct TeamArgs {
     /// The testbed: rocksample, foraging (binary variant) or foraging-dirichlet.
     #[arg(long, default_value = "rocksample")]
     pub testbed: String,
+    /// The foraging variant (`--testbed foraging --variant dirichlet` is
+    /// foraging-dirichlet); only with foraging.
+    #[arg(long, value_enum)]
+    pub variant: Option<crate::testbed::foraging::Variant>,
     #[command(flatten)]
     /// The testbed's settings.
     pub bed: TestbedArgs,
@@ -166,9 +170,23 @@ impl FaultArgs {
 }
 
 impl TeamArgs {
-    /// The testbed named by `--testbed` (the error names the ones that exist).
+    /// The testbed named by `--testbed` and `--variant` (the error names the ones that
+    /// exist).
     pub fn testbed(&self) -> Result<TestbedName> {
-        Ok(TestbedName::parse(&self.testbed)?)
+        use crate::testbed::foraging::Variant;
+        let name = match (self.testbed.as_str(), self.variant) {
+            (_, None) => self.testbed.as_str(),
+            ("foraging", Some(Variant::Binary)) => "foraging",
+            ("foraging" | "foraging-dirichlet", Some(Variant::Dirichlet)) => "foraging-dirichlet",
+            (other, Some(v)) => {
+                return Err(LaunchError::Arg {
+                    flag: "--variant",
+                    value: format!("{v:?} (with --testbed {other})").to_lowercase(),
+                    need: "applies to --testbed foraging only",
+                });
+            }
+        };
+        Ok(TestbedName::parse(name)?)
     }
 
     /// Validate into a [`TeamSpec`] of testbed `T`.
