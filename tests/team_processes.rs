@@ -440,42 +440,29 @@ fn a_robot_with_other_settings_is_refused_by_name() {
     assert_eq!(iox_files(), before, "iceoryx2 files left behind");
 }
 
-/// The CI soak (issue 7): a real team of 3 robot processes for 25 s under 20% loss,
-/// 2-round delays, duplicates and reordering, with a robot killed by SIGKILL and
-/// restarted every 10 s. After repair every robot's belief is the centralized posterior
-/// of what was published (1e-12), every ledger holds exactly the published messages
-/// (none twice), no belief was ever improper, and nothing is left behind.
-#[test]
-fn soak_with_losses_delays_duplicates_and_a_killed_robot() {
+/// Run a soak of 3 robot processes of `testbed` for `minutes` under 20% loss, 2-round
+/// delays, duplicates and reordering, with a robot killed by SIGKILL and restarted every
+/// `kill_every` seconds, and check it: after repair every robot's belief is the
+/// centralized posterior of what was published (1e-12), every ledger holds exactly the
+/// published messages (none twice), no belief was ever improper, at least
+/// `min_episodes` episodes ran, and nothing is left behind.
+fn soak_check(testbed: &[&str], minutes: &str, kill_every: &str, min_episodes: usize) {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let before = iox_files();
-    let dir = std::env::temp_dir().join(format!("fedaif-soak-{}", std::process::id()));
+    let tag = match testbed.last() {
+        Some(&"dirichlet") => "dirichlet",
+        Some(t) => t,
+        None => "default",
+    };
+    let dir = std::env::temp_dir().join(format!("fedaif-soak-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let json = dir.join("soak.json");
-    let run = format!("soak-{}", std::process::id());
+    let run = format!("soak-{tag}-{}", std::process::id());
     let mut child = Command::new(exe())
-        .args([
-            "soak",
-            "--run",
-            &run,
-            "--robots",
-            "3",
-            "--seed",
-            "5",
-            "--minutes",
-            "0.42",
-        ])
-        .args([
-            "--drop",
-            "0.2",
-            "--delay",
-            "2",
-            "--dup",
-            "0.1",
-            "--reorder",
-            "--kill-every",
-            "10",
-        ])
+        .args(["soak", "--run", &run, "--robots", "3", "--seed", "5", "--minutes", minutes])
+        .args(testbed)
+        .args(["--drop", "0.2", "--delay", "2", "--dup", "0.1", "--reorder"])
+        .args(["--kill-every", kill_every])
         .args(["--phase-timeout", "3", "--json", json.to_str().unwrap()])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -486,38 +473,52 @@ fn soak_with_losses_delays_duplicates_and_a_killed_robot() {
     let mut err = String::new();
     std::io::Read::read_to_string(child.stdout.as_mut().unwrap(), &mut out).unwrap();
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
-    assert!(status.success(), "{status}\n{out}\n{err}");
-    assert!(err.contains("killed robot"), "{err}");
+    assert!(status.success(), "{tag}: {status}\n{out}\n{err}");
+    assert!(err.contains("killed robot"), "{tag}: {err}");
     assert!(
         out.contains("faults and repair") && out.contains("properness violations 0"),
-        "{out}"
+        "{tag}: {out}"
     );
     let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert_eq!(r["failures"].as_array().unwrap().len(), 0, "{}", r["failures"]);
+    assert_eq!(r["failures"].as_array().unwrap().len(), 0, "{tag}: {}", r["failures"]);
     let res = &r["resilience"];
     let robots = &res["robots"];
     for k in ["dropped", "delayed", "duplicated", "requests", "retransmitted"] {
-        assert!(robots[k].as_u64().unwrap() > 0, "{k}: {res}");
+        assert!(robots[k].as_u64().unwrap() > 0, "{tag}: {k}: {res}");
     }
     assert_eq!(robots["improper"], 0);
-    assert!(res["crashes"].as_u64().unwrap() >= 1, "{res}");
-    assert!(res["recoveries"].as_u64().unwrap() >= 1, "{res}");
+    assert!(res["crashes"].as_u64().unwrap() >= 1, "{tag}: {res}");
+    assert!(res["recoveries"].as_u64().unwrap() >= 1, "{tag}: {res}");
     let episodes = r["episodes"].as_array().unwrap();
-    assert!(episodes.len() >= 3, "{} episodes", episodes.len());
+    assert!(episodes.len() >= min_episodes, "{tag}: {} episodes", episodes.len());
     for ep in episodes {
         let dev = ep["max_deviation"].as_f64().unwrap();
-        assert!(dev <= 1e-12, "trial {}: deviation {dev}", ep["trial"]);
+        assert!(dev <= 1e-12, "{tag} trial {}: deviation {dev}", ep["trial"]);
         assert_eq!(ep["ledger_mismatch"].as_array().unwrap().len(), 0);
         assert_eq!(ep["improper"].as_array().unwrap().len(), 0);
         assert!(ep["published"].as_u64().unwrap() > 0);
         // Every robot that reported holds the same bits.
         let etas = ep["final_eta"].as_array().unwrap();
         assert!(!etas.is_empty());
-        assert!(etas.iter().all(|e| e == &etas[0]), "trial {}", ep["trial"]);
+        assert!(etas.iter().all(|e| e == &etas[0]), "{tag} trial {}", ep["trial"]);
     }
     assert!(pids_with(&format!("--run {run}")).is_empty(), "processes left running");
     std::fs::remove_dir_all(&dir).unwrap();
     assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}
+
+/// The CI soak of RockSample: 25 s, a robot killed every 10 s.
+#[test]
+fn soak_with_losses_delays_duplicates_and_a_killed_robot() {
+    soak_check(&["--testbed", "rocksample"], "0.42", "10", 3);
+}
+
+/// The same soak of both foraging variants (binary: finite-class log-odds and consumed
+/// sites; Dirichlet: counts and claims), 12 s each, a robot killed every 5 s.
+#[test]
+fn foraging_soaks_repair_to_the_centralized_posterior() {
+    soak_check(&["--testbed", "foraging"], "0.2", "5", 3);
+    soak_check(&["--testbed", "foraging", "--variant", "dirichlet"], "0.2", "5", 3);
 }
 
 /// Results are never lost at the end of a run: `--json` into a path that cannot be
