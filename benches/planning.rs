@@ -1,6 +1,8 @@
 //! Planning time per round (sequential commitment, Algorithm 1 step 1) for each family
 //! at the paper's sizes: RockSample RS(7,8) with n = 3 (finite class, exact finite sum
-//! and mean increment), a foraging-sized Dirichlet instance with n = 2..6, and a
+//! and mean increment), the first round of both foraging variants with n = 2..6 (CF-CP,
+//! and centralized joint enumeration up to n = 5; the paper: 0.07-0.78 ms and 0.14 /
+//! 1.5 / 22 ms at n = 2 / 3 / 4), and a
 //! monitoring-sized Gaussian instance (m = 144 RBF features, 64 candidate waypoints,
 //! samples every 0.15 of travel) with n = 3. The paper reports 0.85 ms, 0.07-0.78 ms and
 //! 13.7 ms per round.
@@ -10,13 +12,15 @@
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 
-use fedaif::family::{ConjugateFamily, Dirichlet, DirichletPlan, Finite, Gaussian, GaussianPlan};
-use fedaif::plan::{Candidate, EpistemicMode, PlanConfig, Rollouts, sequential_commitment};
+use fedaif::family::{ConjugateFamily, Finite, Gaussian, GaussianPlan};
+use fedaif::plan::{Candidate, Coordinated, EpistemicMode, PlanConfig, Rollouts, joint_enumeration, sequential_commitment};
+use fedaif::testbed::foraging::{Forager, ForagingBinary, ForagingConfig, ForagingDirichlet, Layout as SiteLayout};
+use fedaif::testbed::{Testbed, TestbedArgs};
 use fedaif::rng::{ANY_ROBOT, Purpose, stream};
 use fedaif::testbed::rocksample::{Layout, RoverModel, RsConfig};
 use rand::Rng;
 
-fn cfg(epistemic: EpistemicMode, pragmatic: bool) -> PlanConfig {
+fn cfg_of(epistemic: EpistemicMode, pragmatic: bool) -> PlanConfig {
     PlanConfig {
         epistemic,
         pragmatic,
@@ -44,7 +48,7 @@ fn rocksample(c: &mut Criterion) {
     let dyn_models: Vec<&dyn Rollouts<_>> = models.iter().map(|m| m as &dyn Rollouts<_>).collect();
     let mut g = c.benchmark_group("plan_round/rocksample_7x8_n3");
     for (name, mode) in [("cp_exact", EpistemicMode::Exact), ("cp_mean", EpistemicMode::Mean)] {
-        let pc = cfg(mode, true);
+        let pc = cfg_of(mode, true);
         g.bench_function(name, |b| {
             b.iter(|| sequential_commitment(&fam, black_box(&eta), &rho, &dyn_models, &[2, 0, 1], 0, &pc))
         });
@@ -52,41 +56,55 @@ fn rocksample(c: &mut Criterion) {
     g.finish();
 }
 
-struct Sites {
-    contexts: usize,
-}
-
-impl Rollouts<DirichletPlan> for Sites {
-    fn candidates(&self, eta: &[f64], _resources: &[f64]) -> Vec<Candidate<DirichletPlan>> {
-        // One harvest at any site (value: predicted yield), or idle.
-        let mut out: Vec<Candidate<DirichletPlan>> = (0..self.contexts)
-            .map(|j| {
-                let col = &eta[3 * j..3 * j + 3];
-                let n: f64 = col.iter().sum();
-                let value = 5.0 * (col[1] + 2.0 * col[2]) / n;
-                Candidate::new(j, value, DirichletPlan { visits: vec![(j, 1)] })
-            })
+/// One foraging round at the start of trial 0 (seed 1) of variant `T` with n robots:
+/// CF-CP (sequential commitment with the testbed's own candidates, in id order) and, up
+/// to n = 5, centralized joint enumeration over the same candidates and objective.
+fn foraging_variant<T, P>(c: &mut Criterion, label: &str, candidates: fn(&Forager, &[f64], &[f64]) -> Vec<Candidate<P>>)
+where
+    T: Testbed<Config = ForagingConfig, Model = Forager>,
+    T::Family: Coordinated<Plan = P>,
+    P: Clone,
+{
+    let mut g = c.benchmark_group(format!("plan_round/foraging_{label}"));
+    for n in [2usize, 3, 4, 5, 6] {
+        let cfg = T::configure(&TestbedArgs {
+            map: String::new(),
+            robots: n,
+            prior_logodds: 0.0,
+        })
+        .unwrap();
+        let fam = T::family(&cfg);
+        let eta = T::prior(&cfg);
+        let rho = T::resources(&cfg);
+        let layout = SiteLayout::draw(&cfg, 1, 0);
+        let models: Vec<Forager> = layout.starts.iter().map(|&p| Forager::new(&cfg, layout.clone(), p)).collect();
+        let rollouts: Vec<_> = models
+            .iter()
+            .map(|m| move |e: &[f64], r: &[f64]| candidates(m, e, r))
             .collect();
-        out.push(Candidate::new(self.contexts, 0.0, DirichletPlan::default()));
-        out
+        let dyns: Vec<&dyn Rollouts<P>> = rollouts.iter().map(|f| f as &dyn Rollouts<P>).collect();
+        let order: Vec<usize> = (0..n).collect();
+        let pc = cfg_of(EpistemicMode::Exact, true);
+        g.bench_with_input(BenchmarkId::new("cf_cp", n), &n, |b, _| {
+            b.iter(|| sequential_commitment(&fam, black_box(&eta), &rho, &dyns, &order, 0, &pc))
+        });
+        if n <= 5 {
+            let refs: Vec<&Forager> = models.iter().collect();
+            let tv = |a: &[&Candidate<P>]| Forager::team_value(&refs, &eta, &rho, a);
+            g.bench_with_input(BenchmarkId::new("joint", n), &n, |b, _| {
+                b.iter(|| {
+                    let cands: Vec<Vec<Candidate<P>>> = models.iter().map(|m| candidates(m, &eta, &rho)).collect();
+                    joint_enumeration(&fam, black_box(&eta), &cands, &tv, 1.0, 1 << 20)
+                })
+            });
+        }
     }
+    g.finish();
 }
 
 fn foraging(c: &mut Criterion) {
-    let mut g = c.benchmark_group("plan_round/dirichlet_foraging");
-    for n in [2usize, 3, 4, 6] {
-        let contexts = n + 1;
-        let fam = Dirichlet::uniform(contexts, 3).unwrap();
-        let eta = fam.prior(1.0);
-        let sites = Sites { contexts };
-        let models: Vec<&dyn Rollouts<DirichletPlan>> = (0..n).map(|_| &sites as &dyn Rollouts<_>).collect();
-        let order: Vec<usize> = (0..n).collect();
-        let pc = cfg(EpistemicMode::Mean, false);
-        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
-            b.iter(|| sequential_commitment(&fam, black_box(&eta), &[], &models, &order, 0, &pc))
-        });
-    }
-    g.finish();
+    foraging_variant::<ForagingBinary, _>(c, "binary", |m, e, r| m.binary_candidates(0, e, r));
+    foraging_variant::<ForagingDirichlet, _>(c, "dirichlet", |m, e, r| m.dirichlet_candidates(0, e, r));
 }
 
 /// RBF features on a 12×12 grid of centers, lengthscale 0.12.
@@ -144,7 +162,7 @@ fn monitoring(c: &mut Criterion) {
         Waypoints { pos: (0.9, 0.3) },
     ];
     let models: Vec<&dyn Rollouts<GaussianPlan>> = robots.iter().map(|r| r as &dyn Rollouts<_>).collect();
-    let pc = cfg(EpistemicMode::Exact, false);
+    let pc = cfg_of(EpistemicMode::Exact, false);
     let mut g = c.benchmark_group("plan_round/gaussian_monitoring_m144_n3");
     g.sample_size(10);
     g.bench_function("cp", |b| {

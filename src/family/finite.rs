@@ -203,11 +203,21 @@ pub struct SupportPoint {
     pub probability: f64,
 }
 
-/// Internal support point: log multiplicity and per-hypothesis log-likelihood.
+/// Internal support of an outcome: per point its log multiplicity and its
+/// per-hypothesis log-likelihood (`l` values a point, stored flat, one allocation for
+/// the whole support).
 #[derive(Debug, Clone)]
-struct Point {
-    ln_mult: f64,
+struct Support {
+    l: usize,
+    ln_mult: Vec<f64>,
     loglik: Vec<f64>,
+}
+
+impl Support {
+    /// The points: (log multiplicity, log-likelihood vector).
+    fn points(&self) -> impl Iterator<Item = (f64, &[f64])> {
+        self.ln_mult.iter().copied().zip(self.loglik.chunks_exact(self.l))
+    }
 }
 
 /// `ln Σ exp(x)`, `−∞` for an empty or all-`−∞` input.
@@ -280,34 +290,36 @@ fn binomial(n: usize, k: usize) -> usize {
 
 /// Support of the outcomes of readings of the given accuracies on one unknown with `l`
 /// hypotheses (see the module docs).
-fn enumerate(l: usize, accuracies: &[f64]) -> Vec<Point> {
+fn enumerate(l: usize, accuracies: &[f64]) -> Support {
     let gs = groups(l, accuracies);
     let gmax = gs.iter().map(|g| g.1).max().unwrap_or(0);
     let mut ln_fact = vec![0.0; gmax + 1];
     for k in 1..=gmax {
         ln_fact[k] = ln_fact[k - 1] + (k as f64).ln();
     }
-    let mut points = vec![Point {
-        ln_mult: 0.0,
+    let mut points = Support {
+        l,
+        ln_mult: vec![0.0],
         loglik: vec![0.0; l],
-    }];
+    };
     for &(zeta, g) in &gs {
         let (lz, le) = log_rates(l, zeta);
-        let comps: Vec<(f64, Vec<f64>)> = compositions(g, l)
-            .into_iter()
-            .map(|c| {
-                let ln_mult = ln_fact[g] - c.iter().map(|&k| ln_fact[k]).sum::<f64>();
-                let ll = c.iter().map(|&k| k as f64 * lz + (g - k) as f64 * le).collect();
-                (ln_mult, ll)
-            })
-            .collect();
-        let mut next = Vec::with_capacity(points.len() * comps.len());
-        for p in &points {
-            for (cm, cl) in &comps {
-                next.push(Point {
-                    ln_mult: p.ln_mult + cm,
-                    loglik: p.loglik.iter().zip(cl).map(|(a, b)| a + b).collect(),
-                });
+        let comps = compositions(g, l);
+        let mut comp_mult = Vec::with_capacity(comps.len());
+        let mut comp_ll = Vec::with_capacity(comps.len() * l);
+        for c in &comps {
+            comp_mult.push(ln_fact[g] - c.iter().map(|&k| ln_fact[k]).sum::<f64>());
+            comp_ll.extend(c.iter().map(|&k| k as f64 * lz + (g - k) as f64 * le));
+        }
+        let mut next = Support {
+            l,
+            ln_mult: Vec::with_capacity(points.ln_mult.len() * comps.len()),
+            loglik: Vec::with_capacity(points.loglik.len() * comps.len()),
+        };
+        for (pm, pl) in points.points() {
+            for (cm, cl) in comp_mult.iter().zip(comp_ll.chunks_exact(l)) {
+                next.ln_mult.push(pm + cm);
+                next.loglik.extend(pl.iter().zip(cl).map(|(a, b)| a + b));
             }
         }
         points = next;
@@ -322,30 +334,30 @@ fn log_predictive(logp: &[f64], loglik: &[f64]) -> f64 {
 
 /// `I(θ; o)` in nats under log-probabilities `logp`, `o` having the support `points`:
 /// `Σ_o Σ_l p_l P(o|l) ln(P(o|l)/P(o))`.
-fn mi_points(logp: &[f64], points: &[Point]) -> f64 {
+fn mi_points(logp: &[f64], points: &Support) -> f64 {
     let mut total = 0.0;
-    for pt in points {
-        let lpo = log_predictive(logp, &pt.loglik);
-        for (&lp, &ll) in logp.iter().zip(&pt.loglik) {
+    for (ln_mult, loglik) in points.points() {
+        let lpo = log_predictive(logp, loglik);
+        for (&lp, &ll) in logp.iter().zip(loglik) {
             if lp == f64::NEG_INFINITY {
                 continue;
             }
-            total += (pt.ln_mult + lp + ll).exp() * (ll - lpo);
+            total += (ln_mult + lp + ll).exp() * (ll - lpo);
         }
     }
     total
 }
 
 /// `E_{Δ ~ given}[ I_{q + Δ}(θ; own) ]`: the finite sum of Theorem 1(c) on one unknown.
-fn conditional_mi_points(logp: &[f64], given: &[Point], own: &[Point]) -> f64 {
+fn conditional_mi_points(logp: &[f64], given: &Support, own: &Support) -> f64 {
     let mut total = 0.0;
     let mut post = vec![0.0; logp.len()];
-    for g in given {
-        let lpo = log_predictive(logp, &g.loglik);
-        for ((q, &lp), &ll) in post.iter_mut().zip(logp).zip(&g.loglik) {
+    for (ln_mult, loglik) in given.points() {
+        let lpo = log_predictive(logp, loglik);
+        for ((q, &lp), &ll) in post.iter_mut().zip(logp).zip(loglik) {
             *q = lp + ll - lpo;
         }
-        total += (g.ln_mult + lpo).exp() * mi_points(&post, own);
+        total += (ln_mult + lpo).exp() * mi_points(&post, own);
     }
     total
 }
@@ -587,14 +599,14 @@ impl Finite {
     pub fn support(&self, eta: &[f64], u: usize, accuracies: &[f64]) -> Vec<SupportPoint> {
         let logp = self.log_posterior(eta, u);
         enumerate(self.hypotheses, accuracies)
-            .into_iter()
-            .map(|p| {
-                let lpo = log_predictive(&logp, &p.loglik);
+            .points()
+            .map(|(ln_mult, loglik)| {
+                let lpo = log_predictive(&logp, loglik);
                 SupportPoint {
-                    multiplicity: p.ln_mult.exp().round(),
-                    increment: p.loglik[1..].iter().map(|v| v - p.loglik[0]).collect(),
-                    probability: (p.ln_mult + lpo).exp(),
-                    log_likelihood: p.loglik,
+                    multiplicity: ln_mult.exp().round(),
+                    increment: loglik[1..].iter().map(|v| v - loglik[0]).collect(),
+                    probability: (ln_mult + lpo).exp(),
+                    log_likelihood: loglik.to_vec(),
                 }
             })
             .collect()
