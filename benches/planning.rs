@@ -13,11 +13,13 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 
 use fedaif::family::{ConjugateFamily, Finite, Gaussian, GaussianPlan};
-use fedaif::plan::{Candidate, Coordinated, EpistemicMode, PlanConfig, Rollouts, joint_enumeration, sequential_commitment};
-use fedaif::testbed::foraging::{Forager, ForagingBinary, ForagingConfig, ForagingDirichlet, Layout as SiteLayout};
-use fedaif::testbed::{Testbed, TestbedArgs};
+use fedaif::plan::{
+    Candidate, Coordinated, EpistemicMode, PlanConfig, Rollouts, joint_enumeration, sequential_commitment,
+};
 use fedaif::rng::{ANY_ROBOT, Purpose, stream};
+use fedaif::testbed::foraging::{Forager, ForagingBinary, ForagingConfig, ForagingDirichlet, Layout as SiteLayout};
 use fedaif::testbed::rocksample::{Layout, RoverModel, RsConfig};
+use fedaif::testbed::{Testbed, TestbedArgs};
 use rand::Rng;
 
 fn cfg_of(epistemic: EpistemicMode, pragmatic: bool) -> PlanConfig {
@@ -59,7 +61,10 @@ fn rocksample(c: &mut Criterion) {
 /// One foraging round at the start of trial 0 (seed 1) of variant `T` with n robots:
 /// CF-CP (sequential commitment with the testbed's own candidates, in id order) and, up
 /// to n = 5, centralized joint enumeration over the same candidates and objective.
-fn foraging_variant<T, P>(c: &mut Criterion, label: &str, candidates: fn(&Forager, &[f64], &[f64]) -> Vec<Candidate<P>>)
+/// A forager's candidates at step 0 under (eta, resources).
+type ForagerCandidates<P> = fn(&Forager, &[f64], &[f64]) -> Vec<Candidate<P>>;
+
+fn foraging_variant<T, P>(c: &mut Criterion, label: &str, candidates: ForagerCandidates<P>)
 where
     T: Testbed<Config = ForagingConfig, Model = Forager>,
     T::Family: Coordinated<Plan = P>,
@@ -77,7 +82,11 @@ where
         let eta = T::prior(&cfg);
         let rho = T::resources(&cfg);
         let layout = SiteLayout::draw(&cfg, 1, 0);
-        let models: Vec<Forager> = layout.starts.iter().map(|&p| Forager::new(&cfg, layout.clone(), p)).collect();
+        let models: Vec<Forager> = layout
+            .starts
+            .iter()
+            .map(|&p| Forager::new(&cfg, layout.clone(), p))
+            .collect();
         let rollouts: Vec<_> = models
             .iter()
             .map(|m| move |e: &[f64], r: &[f64]| candidates(m, e, r))

@@ -22,6 +22,7 @@
 //! - [`runtime`]: the world and robot parties over a transport (threads, or iceoryx2
 //!   shared memory between processes).
 //! - [`experiment`]: paired experiments (arms, runner, statistics, reports).
+//! - [`figure`]: figures drawn by the program (PNG and SVG).
 //! - [`demo`]: the `fedaif demo` walk-through.
 #![warn(missing_docs)]
 #![deny(unsafe_code)]
@@ -32,6 +33,7 @@ compile_error!("fedaif's wire format is little-endian and is read in place; big-
 pub mod demo;
 pub mod experiment;
 pub mod family;
+pub mod figure;
 pub mod fusion;
 pub mod logging;
 pub mod plan;

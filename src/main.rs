@@ -51,6 +51,80 @@ enum Testbed {
     /// Foraging, binary or Dirichlet variant (paper, Sec. 8.2, Fig. 3): the arms NF-NP,
     /// CF-NP, CF-CP (= CF-CP-exact) and joint enumeration (CF-JP) paired over seeds.
     Foraging(ForagingArgs),
+    /// The foraging sweep of the paper's Fig. 3: both variants at n = 2, 3, 4, 6 (300
+    /// paired trials, 150 for n >= 4), the arms NF-NP, CF-NP, CF-CP and joint enumeration
+    /// (where a round has at most 10^4 assignments); writes sweep.csv and the figure
+    /// foraging.png / foraging.svg.
+    ForagingSweep(SweepArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct SweepArgs {
+    /// Team sizes, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "2,3,4,6", value_parser = fedaif::runtime::launcher::parse_unsigned::<usize>, allow_hyphen_values = true)]
+    robots: Vec<usize>,
+    /// Paired trials per team size (default: the paper's 300, 150 for n >= 4).
+    #[arg(long, value_parser = fedaif::runtime::launcher::parse_unsigned::<u64>, allow_hyphen_values = true)]
+    trials: Option<u64>,
+    /// Master seed.
+    #[arg(long, default_value_t = 1, value_parser = fedaif::runtime::launcher::parse_unsigned::<u64>, allow_hyphen_values = true)]
+    seed: u64,
+    /// Output directory (created if missing).
+    #[arg(long, default_value = "out/foraging")]
+    out: PathBuf,
+    /// No progress bars.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn foraging_sweep(args: SweepArgs) -> anyhow::Result<()> {
+    use fedaif::experiment::foraging::{figure, paper_trials, sweep, write_csv};
+    if args.trials == Some(0) {
+        bail!("--trials must be at least 1");
+    }
+    if args.robots.is_empty() {
+        bail!("--robots: give at least one team size");
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating the output directory {}", args.out.display()))?;
+    let started = std::time::Instant::now();
+    let rows = sweep(
+        &args.robots,
+        |n| args.trials.unwrap_or_else(|| paper_trials(n)),
+        args.seed,
+        !args.quiet,
+    )?;
+    println!("foraging sweep, seed {}", args.seed);
+    println!(
+        "{:<9} {:>2} {:<12} {:>6} {:>16} {:>11} {:>9} {:>9}",
+        "variant", "n", "arm", "trials", "reward", "plan µs", "co-target", "optimum"
+    );
+    for r in &rows {
+        println!(
+            "{:<9} {:>2} {:<12} {:>6} {:>8.2} ± {:<5.2} {:>11.1} {:>9.3} {:>9}",
+            format!("{:?}", r.variant).to_lowercase(),
+            r.robots,
+            r.arm,
+            r.trials,
+            r.reward.mean,
+            r.reward.half_width,
+            r.plan_us.mean,
+            r.co_target_rate,
+            r.optimum_fraction
+                .map(|f| format!("{f:.3}"))
+                .unwrap_or_else(|| "-".into())
+        );
+    }
+    let csv = write_csv(&args.out, &rows).with_context(|| format!("writing {}/sweep.csv", args.out.display()))?;
+    let (png, svg) = figure(&args.out, &rows, args.seed)?;
+    println!(
+        "\n{:.1} s; wrote {}, {} and {}",
+        started.elapsed().as_secs_f64(),
+        csv.display(),
+        png.display(),
+        svg.display()
+    );
+    Ok(())
 }
 
 #[derive(clap::Args, Debug)]
@@ -362,6 +436,9 @@ fn run() -> anyhow::Result<ExitCode> {
             Variant::Binary => foraging::<ForagingBinary>(args)?,
             Variant::Dirichlet => foraging::<ForagingDirichlet>(args)?,
         },
+        Command::Experiment {
+            testbed: Testbed::ForagingSweep(args),
+        } => foraging_sweep(args)?,
         Command::Demo => fedaif::demo::run(&mut std::io::stdout())?,
         Command::Team(args) => return Ok(fedaif::runtime::launcher::team_main(&args)?),
         Command::World(args) => fedaif::runtime::launcher::world_main(&args)?,

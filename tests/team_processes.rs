@@ -459,7 +459,17 @@ fn soak_check(testbed: &[&str], minutes: &str, kill_every: &str, min_episodes: u
     let json = dir.join("soak.json");
     let run = format!("soak-{tag}-{}", std::process::id());
     let mut child = Command::new(exe())
-        .args(["soak", "--run", &run, "--robots", "3", "--seed", "5", "--minutes", minutes])
+        .args([
+            "soak",
+            "--run",
+            &run,
+            "--robots",
+            "3",
+            "--seed",
+            "5",
+            "--minutes",
+            minutes,
+        ])
         .args(testbed)
         .args(["--drop", "0.2", "--delay", "2", "--dup", "0.1", "--reorder"])
         .args(["--kill-every", kill_every])
@@ -585,9 +595,9 @@ fn every_testbed_as_processes_equals_its_in_process_run() {
             };
             let mut child = team(&run, testbed)
                 .args(["--episodes", "2", "--json", json.to_str().unwrap()])
-            .stdout(Stdio::null())
-            .spawn()
-            .unwrap();
+                .stdout(Stdio::null())
+                .spawn()
+                .unwrap();
             let status = wait_with_deadline(&mut child, Duration::from_secs(60), "the team");
             assert!(status.success(), "{}: {status}", T::NAME);
             let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();

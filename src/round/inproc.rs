@@ -111,6 +111,7 @@ struct Team<'a, T: Testbed> {
     commitments: Vec<(usize, usize)>,
     taken: Vec<(usize, u32, T::Action)>,
     fraction: Option<f64>,
+    measure_optimum: Option<bool>,
     trace: &'a mut dyn FnMut(&RoundTrace<T::Action>),
 }
 
@@ -161,15 +162,22 @@ impl<T: Testbed> Team<'_, T> {
     /// For a coordinated arm with exact fusion (one shared belief): the team objective of
     /// the assignment sequential commitment just made, over the round optimum of joint
     /// enumeration on the same candidates and objective (the arm's epistemic weight, 0
-    /// with the epistemic channel off). Skipped (no sample) past [`MAX_OPTIMUM_CHECK`]
-    /// assignments, when the optimum is not positive, or when a committed policy is not
+    /// with the epistemic channel off). Skipped (no sample) for the whole trial when its
+    /// first round has more than [`MAX_OPTIMUM_CHECK`] assignments, and for a round past
+    /// that bound, whose optimum is not positive, or where a committed policy is not
     /// among the round-start candidates.
-    fn optimum_fraction(&self, info: &RoundInfo, cfg: &crate::plan::PlanConfig) -> Option<f64> {
+    fn optimum_fraction(&mut self, info: &RoundInfo, cfg: &crate::plan::PlanConfig) -> Option<f64> {
         let w = match cfg.epistemic {
             crate::plan::EpistemicMode::Off => 0.0,
             _ => cfg.epistemic_weight,
         };
-        let (cands, best) = self.joint_round(info, w, MAX_OPTIMUM_CHECK)?;
+        let round = self.joint_round(info, w, MAX_OPTIMUM_CHECK);
+        // Decided on the first round, which has the most candidates: a team too large to
+        // enumerate then is not measured at all, rather than only in its late rounds.
+        if !*self.measure_optimum.get_or_insert(round.is_some()) {
+            return None;
+        }
+        let (cands, best) = round?;
         if best.objective <= 0.0 {
             return None;
         }
@@ -220,7 +228,8 @@ impl<T: Testbed> Parties<T> for Team<'_, T> {
         }
         self.sums.plan_us += started.elapsed().as_secs_f64() * 1e6;
         self.sums.plan_rounds += 1;
-        if let (Planning::Coordinated(cfg), Some(crate::fusion::FusionRule::Exact)) = (&self.arm.planning, self.arm.fusion)
+        if let (Planning::Coordinated(cfg), Some(crate::fusion::FusionRule::Exact)) =
+            (&self.arm.planning, self.arm.fusion)
             && !self.arm.oracle
             && let Some(f) = self.optimum_fraction(info, cfg)
         {
@@ -327,6 +336,7 @@ pub fn run_trial_traced<T: Testbed>(
         commitments: Vec::new(),
         taken: Vec::new(),
         fraction: None,
+        measure_optimum: None,
         trace,
     };
     let Ok(_rounds) = play_episode(&mut referee, &mut team);

@@ -144,7 +144,10 @@ impl<T: Testbed> Referee<T> {
             return None;
         }
         self.next_round += 1;
-        let order = self.timing.order.order(self.seed, self.trial, round, self.robots, &active);
+        let order = self
+            .timing
+            .order
+            .order(self.seed, self.trial, round, self.robots, &active);
         Some(RoundInfo {
             round,
             t0,

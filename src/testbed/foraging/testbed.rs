@@ -409,7 +409,13 @@ mod tests {
                         .collect();
                     let dyns: Vec<&dyn crate::plan::Rollouts<_>> =
                         rollouts.iter().map(|f| f as &dyn crate::plan::Rollouts<_>).collect();
-                    let order = crate::testbed::CommitOrder::PerEpisode.order(7, trial, r.round, n, &(0..n).collect::<Vec<_>>());
+                    let order = crate::testbed::CommitOrder::PerEpisode.order(
+                        7,
+                        trial,
+                        r.round,
+                        n,
+                        &(0..n).collect::<Vec<_>>(),
+                    );
                     assert_eq!(order, r.order);
                     let rho = ForagingDirichlet::resources(&cfg);
                     let plan = sequential_commitment(&family, &eta, &rho, &dyns, &order, r.round, &plan_cfg);
@@ -475,7 +481,12 @@ mod tests {
                         return;
                     };
                     traced += 1;
-                    assert!(f <= 1.0 + 1e-12, "{} n={n} trial {trial} round {}: {f}", T::NAME, r.round);
+                    assert!(
+                        f <= 1.0 + 1e-12,
+                        "{} n={n} trial {trial} round {}: {f}",
+                        T::NAME,
+                        r.round
+                    );
                     sum += f;
                     rounds += 1;
                 });
