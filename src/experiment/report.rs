@@ -118,6 +118,15 @@ pub fn paired(
     }
 }
 
+/// A KL value in at most 8 columns: 3 decimals, or an exponent past 10^4.
+fn fmt_kl(x: f64) -> String {
+    if x.abs() < 1e4 {
+        format!("{x:.3}")
+    } else {
+        format!("{x:.2e}")
+    }
+}
+
 fn fmt_exp(x: f64) -> String {
     if x == 0.0 { "0".into() } else { format!("{x:.0e}") }
 }
@@ -146,15 +155,15 @@ pub fn table(summaries: &[ArmSummary]) -> String {
     for a in summaries {
         let _ = writeln!(
             s,
-            "{:<13} {:>7.2} ± {:<5.2} {:>9.2} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>10} {:>8.3} {:>9.1} {:>6.1}/{:<6.1} {:>6.1}/{:<6.1}",
+            "{:<13} {:>7.2} ± {:<5.2} {:>9.2} {:>8} {:>8} {:>8} {:>8} {:>10} {:>8.3} {:>9.1} {:>6.1}/{:<6.1} {:>6.1}/{:<6.1}",
             a.arm,
             a.reward.mean,
             a.reward.half_width,
             a.co_sense.mean,
-            a.kl.mean,
-            a.kl_median,
-            a.kl_reverse.mean,
-            a.kl_reverse_median,
+            fmt_kl(a.kl.mean),
+            fmt_kl(a.kl_median),
+            fmt_kl(a.kl_reverse.mean),
+            fmt_kl(a.kl_reverse_median),
             fmt_exp(a.fusion_error_max),
             a.belief_accuracy.mean,
             a.plan_us.mean,

@@ -288,19 +288,74 @@ fn psi_diff(x: f64, m: f64) -> f64 {
 /// `d = a − b` ([`ln_gamma_shift`], `d₀ = Σ_m (a_m − b_m)`), exact to a few ulps when the
 /// shifts are small integers, as between a posterior and its prior after tallies.
 /// Panics if the lengths differ.
+///
+/// When every `a_m ≥ 10^4` and `a₀ > 10^3·b₀` (a belief far more concentrated than the
+/// other, as after naive fusion has multiplied the counts), the terms of the formula
+/// are of order `a₀ ln a₀` and cancel to a result of order `ln a₀`; there the part that
+/// depends on `a` alone, `ln Γ(a₀) − Σ ln Γ(a_m) + Σ a_m (ψ(a_m) − ψ(a₀))`, is taken in
+/// its Stirling form with the cancelling terms removed ([`concentrated_part`]).
 pub fn dirichlet_kl(a: &[f64], b: &[f64]) -> f64 {
     assert_eq!(a.len(), b.len(), "Dirichlet KL between different dimensions");
     let b0: f64 = b.iter().sum();
+    let a0: f64 = a.iter().sum();
+    if a.iter().all(|&am| am >= CONCENTRATED_MIN) && a0 > 1e3 * b0 {
+        let psi_a0 = digamma(a0);
+        let mut kl = concentrated_part(a) - ln_gamma(b0);
+        for (&am, &bm) in a.iter().zip(b) {
+            kl += ln_gamma(bm) - bm * (digamma(am) - psi_a0);
+        }
+        return kl;
+    }
     let d0: f64 = a.iter().zip(b).map(|(&am, &bm)| am - bm).sum();
-    let psi_a0 = digamma(b0 + d0);
-    let mut kl = ln_gamma_shift(b0, d0);
+    let psi_a0 = if d0.round().abs() > SHIFT_MAX {
+        digamma(a0)
+    } else {
+        digamma(b0 + d0)
+    };
+    // `ln Γ(x) − ln Γ(y)` with `d = x − y`: past the shifts the product form takes, from
+    // `x` itself (`y + d` may round away from `x`, even to 0, when `y ≫ x`).
+    let ratio = |x: f64, y: f64, d: f64| {
+        if d.round().abs() > SHIFT_MAX {
+            ln_gamma(x) - ln_gamma(y)
+        } else {
+            ln_gamma_shift(y, d)
+        }
+    };
+    let mut kl = ratio(a0, b0, d0);
     for (&am, &bm) in a.iter().zip(b) {
         let d = am - bm;
         if d != 0.0 {
-            kl += d * (digamma(am) - psi_a0) - ln_gamma_shift(bm, d);
+            kl += d * (digamma(am) - psi_a0) - ratio(am, bm, d);
         }
     }
     kl
+}
+
+/// Smallest count for which [`concentrated_part`] is used (its truncated series are then
+/// exact to far below one ulp).
+const CONCENTRATED_MIN: f64 = 1e4;
+
+/// `ln Γ(a₀) − Σ ln Γ(a_m) + Σ a_m (ψ(a_m) − ψ(a₀))` for counts `a_m ≥ 10^4`, by Stirling's
+/// series with the terms of order `a ln a` cancelled analytically:
+/// `½ Σ ln a_m − ½ ln a₀ + (1 − M)(½ ln 2π + ½) + r(a₀) − Σ r(a_m) + a₀ s(a₀) − Σ a_m s(a_m)`,
+/// where `ln Γ(x) = (x − ½) ln x − x + ½ ln 2π + r(x)` and
+/// `ψ(x) = ln x − 1/(2x) − s(x)`.
+pub fn concentrated_part(a: &[f64]) -> f64 {
+    fn r(x: f64) -> f64 {
+        let x2 = x * x;
+        (1.0 / 12.0 - (1.0 / 360.0 - 1.0 / (1260.0 * x2)) / x2) / x
+    }
+    fn s(x: f64) -> f64 {
+        let x2 = x * x;
+        (1.0 / 12.0 - (1.0 / 120.0 - 1.0 / (252.0 * x2)) / x2) / x2
+    }
+    let a0: f64 = a.iter().sum();
+    let m = a.len() as f64;
+    let mut total = -0.5 * a0.ln() + (1.0 - m) * (0.5 * (2.0 * std::f64::consts::PI).ln() + 0.5) + r(a0) + a0 * s(a0);
+    for &am in a {
+        total += 0.5 * am.ln() - r(am) - am * s(am);
+    }
+    total
 }
 
 /// Largest integer shift for which [`ln_gamma_shift`] uses the rising-factorial product.
@@ -490,6 +545,42 @@ mod tests {
                 (got - want).abs() <= 2e-15 * want.abs().max(1.0),
                 "ψ({x}) = {got}, want {want}"
             );
+        }
+    }
+
+    /// The Stirling form of a concentrated belief's KL agrees with the general formula
+    /// where both are accurate (counts 10^4 to 10^5), and at naive-fusion sizes (10^16)
+    /// it stays non-negative and grows as `(M − 1)/2 · ln λ` when the counts scale by λ,
+    /// where the general formula loses every digit.
+    #[test]
+    fn concentrated_kl_is_stable() {
+        let b = [1.5, 2.0, 4.0];
+        let c = [1.0, 2.5, 3.25];
+        let direct = |a: &[f64]| {
+            let (a0, b0): (f64, f64) = (a.iter().sum(), b.iter().sum());
+            let mut kl = ln_gamma(a0) - ln_gamma(b0);
+            for (&am, &bm) in a.iter().zip(&b) {
+                kl += ln_gamma(bm) - ln_gamma(am) + (am - bm) * (digamma(am) - digamma(a0));
+            }
+            kl
+        };
+        for lambda in [1e4, 3e4, 1e5] {
+            let a: Vec<f64> = c.iter().map(|v| v * lambda).collect();
+            let (x, y) = (dirichlet_kl(&a, &b), direct(&a));
+            assert!((x - y).abs() < 1e-8 * y.abs().max(1.0), "λ = {lambda}: {x} vs {y}");
+        }
+        let at = |lambda: f64| dirichlet_kl(&c.map(|v| v * lambda), &b);
+        let (k12, k16) = (at(1e12), at(1e16));
+        assert!(k12 > 0.0 && k16 > 0.0, "{k12} {k16}");
+        let expected = (3.0 - 1.0) / 2.0 * 1e4f64.ln();
+        assert!((k16 - k12 - expected).abs() < 1e-6, "{} vs {expected}", k16 - k12);
+        // The general formula at 10^16 is off by far more than the result.
+        assert!((direct(&c.map(|v| v * 1e16)) - k16).abs() > 1.0);
+        // The other direction, from a diffuse belief to a concentrated one, is finite
+        // and huge (of order λ), also where a count of b rounds a − b + b away from a.
+        for lambda in [1e10, 2e16, 1e17] {
+            let kl = dirichlet_kl(&b, &c.map(|v| v * lambda));
+            assert!(kl.is_finite() && kl > lambda, "λ = {lambda}: {kl}");
         }
     }
 
