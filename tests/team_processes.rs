@@ -488,6 +488,12 @@ fn soak_with_losses_delays_duplicates_and_a_killed_robot() {
         out.contains("faults and repair") && out.contains("properness violations 0"),
         "{out}"
     );
+    // A time-bounded soak says so in its header, and ends with one verdict line.
+    let header = out.lines().next().unwrap();
+    assert!(header.contains("episodes until 25 s have passed"), "{header}");
+    let last = out.lines().last().unwrap();
+    assert!(last.starts_with("soak PASS: "), "{last}");
+    assert_eq!(out.matches("soak PASS").count() + out.matches("soak FAIL").count(), 1);
     let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(r["failures"].as_array().unwrap().len(), 0, "{}", r["failures"]);
     let res = &r["resilience"];
@@ -644,4 +650,296 @@ fn every_testbed_as_processes_equals_its_in_process_run() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
     assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}
+
+/// Bytes of shared memory the fedaif files in /dev/shm occupy (allocated pages, as
+/// `du` counts them).
+fn shm_bytes() -> u64 {
+    use std::os::unix::fs::MetadataExt;
+    std::fs::read_dir("/dev/shm")
+        .map(|rd| {
+            rd.flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with("fedaif_"))
+                .filter_map(|e| e.metadata().ok())
+                .map(|m| m.blocks() * 512)
+                .sum()
+        })
+        .unwrap_or(0)
+}
+
+/// The advertised largest team, 64 RockSample robots (65 processes on however many cores
+/// the machine has), runs two episodes, stays under 512 MB of shared memory while it
+/// runs, and leaves nothing behind.
+#[test]
+fn a_team_of_64_robots_runs_two_episodes() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iox_files();
+    let run = format!("big-{}", std::process::id());
+    let mut c = Command::new(exe());
+    c.args([
+        "team",
+        "--run",
+        &run,
+        "--robots",
+        "64",
+        "--episodes",
+        "2",
+        "--seed",
+        "3",
+    ])
+    .args(["--startup-timeout", "120", "--phase-timeout", "60"])
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped());
+    let mut child = c.spawn().unwrap();
+    let mut out = child.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        std::io::Read::read_to_string(&mut out, &mut s).unwrap();
+        s
+    });
+    let mut err = child.stderr.take().unwrap();
+    let err_reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        std::io::Read::read_to_string(&mut err, &mut s).unwrap();
+        s
+    });
+    let started = Instant::now();
+    let limit = Duration::from_secs(300);
+    let mut peak = 0;
+    let status = loop {
+        peak = peak.max(shm_bytes());
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if started.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the team of 64 did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let stdout = reader.join().unwrap();
+    let stderr = err_reader.join().unwrap();
+    assert!(status.success(), "{status}: {stderr}");
+    assert!(stdout.contains("64 robots"), "{stdout}");
+    assert_eq!(stdout.matches("  trial ").count(), 2, "{stdout}");
+    eprintln!(
+        "64 robots, 2 episodes: {:.1} s, peak fedaif shared memory {:.0} MB",
+        started.elapsed().as_secs_f64(),
+        peak as f64 / 1e6
+    );
+    assert!(peak < 512 << 20, "peak shared memory {peak} B");
+    assert!(stderr.lines().count() <= 2, "stderr is not quiet: {stderr}");
+    assert!(pids_with(&format!("--run {run}")).is_empty(), "processes left running");
+    assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}
+
+/// What a crash leaves (dead nodes; a connection file a robot was creating when it was
+/// killed, 0 bytes and write-only; a node entry without a monitor) and a launcher killed
+/// while it cleaned up do not hold up the next run: it starts, finishes within 30 s, and
+/// removes them all.
+#[test]
+fn leftovers_of_a_robot_killed_while_connecting_do_not_block_the_next_run() {
+    use std::os::unix::fs::PermissionsExt;
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // Start from a clean state (an earlier failed test may have left some of the same).
+    fedaif::runtime::cleanup::clean_now();
+    let before = iox_files();
+    let run = format!("leftover-{}", std::process::id());
+    let mut crash = team(&run, &["--episodes", "100000"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_team(&run, 5);
+    let robot1 = pids_with(&format!("--run {run} --id 1 "))[0];
+    let of_robot1 = |p: &PathBuf| {
+        let name = p.file_name().unwrap().to_string_lossy().to_string();
+        name.ends_with(".connection")
+            && name
+                .split(['_', '.'])
+                .filter_map(|x| x.parse::<u128>().ok())
+                .any(|id| (id >> 64) as u32 == robot1 as u32)
+    };
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !iox_files().iter().any(of_robot1) {
+        assert!(Instant::now() < deadline, "robot 1 made no connection");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    for p in pids_with(&format!("--run {run}")) {
+        if p != crash.id() as i32 {
+            kill(p, 9);
+        }
+    }
+    kill(crash.id() as i32, 9);
+    wait_with_deadline(&mut crash, Duration::from_secs(5), "the killed launcher");
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while !pids_with(&format!("--run {run}")).is_empty() {
+        assert!(Instant::now() < deadline, "killed processes still listed");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Robot 1 "was creating" one of its connections: 0 bytes, write-only, as iceoryx2
+    // leaves a connection between its creation and its initialization.
+    let new: Vec<PathBuf> = iox_files().difference(&before).cloned().collect();
+    let robot1_conn = new
+        .iter()
+        .find(|p| of_robot1(p))
+        .expect("a connection of robot 1")
+        .clone();
+    std::fs::File::create(&robot1_conn).unwrap();
+    std::fs::set_permissions(&robot1_conn, std::fs::Permissions::from_mode(0o200)).unwrap();
+    // A node entry of robot 1 without a monitor (killed between the two), made a minute old.
+    let node_id: u128 = (9u128 << 96) | ((robot1 as u128) << 64) | 12345;
+    let orphan = PathBuf::from(format!("/tmp/iceoryx2/nodes/{node_id}"));
+    std::fs::create_dir_all(&orphan).unwrap();
+    std::fs::write(orphan.join("fedaif_node.details"), b"").unwrap();
+    let _ = Command::new("touch").args(["-d", "1 minute ago"]).arg(&orphan).status();
+    // A launcher killed while it cleans up (it starts with the clean-up).
+    let mut killed = team(&format!("{run}-cut"), &[])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(30));
+    let _ = killed.kill();
+    let _ = killed.wait();
+    std::thread::sleep(Duration::from_millis(200));
+    for p in pids_with(&format!("--run {run}-cut")) {
+        kill(p, 9);
+    }
+    // The next run starts, finishes and cleans everything up.
+    let started = Instant::now();
+    let mut next = team(&format!("{run}-next"), &["--episodes", "2"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let status = wait_with_deadline(&mut next, Duration::from_secs(30), "the run after the leftovers");
+    let mut err = String::new();
+    std::io::Read::read_to_string(next.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(status.success(), "{status}: {err}");
+    eprintln!(
+        "the run after the leftovers took {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    assert!(!robot1_conn.exists(), "the half-created connection is left");
+    assert!(!orphan.exists(), "the node entry without a monitor is left");
+    assert!(!err.contains("No config file"), "{err}");
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while !pids_with(&format!("--run {run}")).is_empty() {
+        assert!(Instant::now() < deadline, "processes left running");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}
+
+/// Results that cannot be written where asked at the end of a run (the directory was
+/// replaced by a file meanwhile) are written to a named fallback file instead.
+#[test]
+fn results_that_cannot_be_written_are_saved_in_a_fallback_file() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = std::env::temp_dir().join(format!("fedaif-fallback-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_file(&dir);
+    let json = dir.join("results.json");
+    let run = format!("fallback-{}", std::process::id());
+    let mut child = team(&run, &["--episodes", "1000", "--json", json.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_team(&run, 5);
+    // The world has checked the path at its start; replace the directory after that.
+    std::thread::sleep(Duration::from_millis(1000));
+    std::fs::remove_dir_all(&dir).unwrap();
+    std::fs::write(&dir, b"now a file").unwrap();
+    let status = wait_with_deadline(&mut child, Duration::from_secs(60), "the team");
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    std::fs::remove_file(&dir).unwrap();
+    assert!(!status.success(), "the failed write is reported: {err}");
+    let saved = err
+        .split("saved in ")
+        .nth(1)
+        .and_then(|r| r.split(" instead").next())
+        .unwrap_or_else(|| panic!("no fallback named: {err}"));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(saved).unwrap()).unwrap();
+    assert_eq!(report["episodes"].as_array().unwrap().len(), 1000);
+    std::fs::remove_file(saved).unwrap();
+    assert!(pids_with(&format!("--run {run}")).is_empty(), "processes left running");
+}
+
+/// The report's text: singular and plural, the summary with its legend, and after a
+/// SIGINT the partial report of what completed, one line from the launcher and status 130.
+#[test]
+fn the_report_ends_with_a_summary_and_sigint_prints_what_completed() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let run = format!("text-{}", std::process::id());
+    let out = Command::new(exe())
+        .args(["team", "--run", &run, "--robots", "1", "--episodes", "3"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.starts_with("fedaif team: RockSample 7x8, 1 robot, arm CF-CP-exact, 3 episodes, seed 1\n"),
+        "{text}"
+    );
+    let summary = text
+        .split("\nsummary over 3 episodes\n")
+        .nth(1)
+        .unwrap_or_else(|| panic!("{text}"));
+    assert!(
+        summary.contains("reward (team total)") && summary.contains(" ± "),
+        "{summary}"
+    );
+    assert!(
+        summary.contains("KL(robot || central)") && summary.contains("bytes per round"),
+        "{summary}"
+    );
+    assert!(
+        summary.contains("legend\n  arm CF-CP-exact = exact fusion"),
+        "{summary}"
+    );
+    assert!(
+        summary.contains("near 0: the robots hold the central belief"),
+        "{summary}"
+    );
+    // The block table's columns line up with its header.
+    let lines: Vec<&str> = text.lines().collect();
+    let head = lines.iter().position(|l| l.starts_with("blocks by kind")).unwrap();
+    let count_end = lines[head].find("count").unwrap() + "count".len();
+    for row in lines[head + 1..].iter().take_while(|l| !l.starts_with("  per round")) {
+        let digits_end = row[..count_end].trim_end().len();
+        assert_eq!(digits_end, count_end, "misaligned row {row:?} under {:?}", lines[head]);
+    }
+
+    let run = format!("text-int-{}", std::process::id());
+    let mut child = team(&run, &["--episodes", "100000"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_team(&run, 5);
+    std::thread::sleep(Duration::from_millis(800));
+    kill(child.id() as i32, 2);
+    let status = wait_with_deadline(&mut child, Duration::from_secs(20), "the interrupted team");
+    let mut out = String::new();
+    std::io::Read::read_to_string(child.stdout.as_mut().unwrap(), &mut out).unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(130), "{status}");
+    assert_eq!(err.lines().count(), 1, "one line on stderr: {err}");
+    assert!(err.starts_with("fedaif: interrupted"), "{err}");
+    let done = out.matches("\n  trial ").count();
+    assert!(done > 0, "no episode in the partial report: {out}");
+    assert!(
+        out.contains(&format!(
+            "interrupted by a signal: the report covers the {done} episode"
+        )),
+        "{out}"
+    );
+    assert!(out.contains(&format!("summary over {done} episode")), "{out}");
+    assert!(pids_with(&format!("--run {run}")).is_empty(), "processes left running");
 }

@@ -13,15 +13,18 @@
 //!   [`Transport::publish_to`]), so an idle process uses no CPU. Opt-in
 //!   ([`Iox2::set_spin`]): busy-poll the subscribers for a bounded time before blocking
 //!   (spin-then-block), or only busy-poll.
-//! - **Nothing is dropped silently**: subscriber buffers hold [`BUFFER`] samples, safe
-//!   overflow is off, and a publisher that cannot deliver for [`DELIVERY_TIMEOUT`]
+//! - **Nothing is dropped silently**: a subscriber holds [`BUFFER`] samples from each
+//!   publisher, safe overflow is off, and a publisher that cannot deliver for [`DELIVERY_TIMEOUT`]
 //!   (a peer stopped reading) fails with an error instead of overwriting. A tolerant
 //!   team ([`OnFull::Skip`]) instead gives up on that one subscriber after
 //!   [`SKIP_AFTER`] and delivers to the others: the stalled peer has lost the message
 //!   and repairs it, or rejoins, once it reads again.
-//! - **Sizing**: services are sized for the team (publishers, subscribers, nodes), with
-//!   [`EXTRA_TAPS`] spare subscribers on the block service for observers such as
-//!   `scripts/tap.py`.
+//! - **Sizing** ([`Sizing`]): services are sized for the team (publishers, subscribers,
+//!   nodes), with [`EXTRA_TAPS`] spare subscribers on the block service for observers
+//!   such as `scripts/tap.py`; a team's publishers preallocate one fixed segment whose
+//!   samples hold the testbed's largest block (or control message), so the shared memory
+//!   of a team grows as n² (the formula is in `docs/wire-format.md`, "Reading a live
+//!   team"), not with iceoryx2's 255 segments of a growing publisher.
 //! - **Files**: every node uses the prefix [`PREFIX`] under iceoryx2's default root; dead
 //!   nodes left by a crash are cleaned by the next launcher or world ([`cleanup_dead_nodes`]).
 
@@ -38,8 +41,12 @@ use super::transport::{Addressee, Fill, Topic, Transport, TransportError};
 
 /// The file prefix of every fedaif node and service.
 pub const PREFIX: &[u8] = b"fedaif_";
-/// Samples a subscriber can hold before its publishers wait for it.
-pub const BUFFER: usize = 256;
+/// Samples a subscriber can hold from each of its publishers before that publisher
+/// waits for it. A robot publishes at most four blocks a round (two anticipated, two
+/// realized) and one snapshot an episode, and no party runs more than a round ahead of
+/// another, so a strict team never fills it; a tolerant team's bursts of repairs may,
+/// and then skip the full subscriber, which repairs in its turn.
+pub const BUFFER: usize = 64;
 /// How long a publisher waits for a full subscriber before it reports an error.
 pub const DELIVERY_TIMEOUT: Duration = Duration::from_secs(2);
 /// How long a tolerant publisher waits for a full subscriber before it skips it.
@@ -56,6 +63,65 @@ pub enum OnFull {
 
 /// Spare subscribers on the block service for observers (taps).
 pub const EXTRA_TAPS: usize = 4;
+
+/// How a team's services and publishers are sized. Every party of a team must use the
+/// same `team` (the services' capacities); the sample sizes are each publisher's own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Sizing {
+    /// Robots in the team.
+    pub team: usize,
+    /// The largest block this endpoint publishes, in bytes: its block publisher
+    /// preallocates one segment of samples this large (a larger loan is an error).
+    /// `None`: start at 256 bytes and grow by powers of two (iceoryx2 then keeps up to
+    /// 255 segments' bookkeeping per connection: for small teams and benchmarks only).
+    pub max_block: Option<usize>,
+    /// The largest control or action message this endpoint publishes, in bytes (`None`:
+    /// grow on demand, as for blocks).
+    pub max_control: Option<usize>,
+}
+
+impl Sizing {
+    /// A team of `team` robots whose publishers grow on demand.
+    pub fn team(team: usize) -> Self {
+        Self {
+            team,
+            max_block: None,
+            max_control: None,
+        }
+    }
+
+    /// Nodes that may open a service of the team: the world, the robots, a restarted
+    /// robot whose predecessor is not yet cleaned up, and the taps.
+    pub fn nodes(&self) -> usize {
+        self.team + 2 + EXTRA_TAPS
+    }
+
+    /// Subscribers (and publishers) the block service admits: the world, the robots and
+    /// the taps.
+    pub fn block_ports(&self) -> usize {
+        self.team + 1 + EXTRA_TAPS
+    }
+
+    /// An upper estimate of the bytes of shared memory the team's services occupy when
+    /// every party is connected (the formula of `docs/wire-format.md`; pages of 4 KiB).
+    pub fn footprint(&self) -> u64 {
+        let page = |b: u64| b.div_ceil(4096) * 4096;
+        let n = self.team as u64;
+        let ports = self.block_ports() as u64;
+        let buf = BUFFER as u64;
+        // Samples one publisher preallocates: max_subscribers · (buffer + 2 borrowed) + 2 loaned.
+        let samples = |subs: u64| subs * (buf + 2) + 2;
+        // A sample: the payload rounded up to 8, and iceoryx2's per-sample header (≤ 64 B).
+        let sample = |len: Option<usize>| (len.unwrap_or(256) as u64).div_ceil(8) * 8 + 64;
+        // A connection: one used-chunk flag per sample and two index queues of the buffer.
+        let connection = |subs: u64| page(samples(subs) + 16 * (buf + 3) + 256);
+        let blocks = (n + 1) * (page(samples(ports) * sample(self.max_block)) + (n + 1) * connection(ports));
+        let ctl_subs = 1 + EXTRA_TAPS as u64;
+        let control = n * (page(samples(ctl_subs) * sample(self.max_control)) + connection(ctl_subs));
+        let actions = n * (page(samples(ctl_subs) * sample(self.max_control)) + connection(ctl_subs));
+        blocks + control + actions
+    }
+}
 
 /// Which party an endpoint is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -79,8 +145,45 @@ impl Role {
     }
 }
 
-/// The iceoryx2 configuration fedaif uses (default root, fedaif prefix).
+/// The iceoryx2 configuration fedaif uses (default root, fedaif prefix). The first call
+/// also makes it iceoryx2's global configuration ([`install_global_config`]).
 pub fn config() -> Config {
+    install_global_config();
+    fedaif_config()
+}
+
+/// Make fedaif's configuration iceoryx2's global one, once per process. iceoryx2 falls
+/// back on the global configuration where it has no other, notably to clean up a dead
+/// node whose details file is gone (a process killed while its node was removed): with
+/// the default (prefix `iox2_`) it would look for the wrong files, never remove the
+/// node, and warn "No config file was loaded" in every process. iceoryx2 takes a global
+/// configuration only from a file, so this writes one into the temporary directory,
+/// named by a hash of its contents (a file already there is the same), and loads it.
+pub fn install_global_config() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let installed = (|| -> Option<()> {
+            let text = toml::to_string(&fedaif_config()).ok()?;
+            let hash = text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+                (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
+            });
+            let path = std::env::temp_dir().join(format!("fedaif-iceoryx2-{hash:016x}.toml"));
+            if std::fs::read_to_string(&path).ok().as_deref() != Some(text.as_str()) {
+                let tmp = path.with_extension(format!("{}.tmp", std::process::id()));
+                std::fs::write(&tmp, &text).ok()?;
+                std::fs::rename(&tmp, &path).ok()?;
+            }
+            use std::os::unix::ffi::OsStrExt;
+            let file = FilePath::new(path.as_os_str().as_bytes()).ok()?;
+            Config::setup_global_config_from_file(&file).ok().map(|_| ())
+        })();
+        if installed.is_none() {
+            tracing::debug!("iceoryx2's global configuration is its default (fedaif's could not be installed)");
+        }
+    });
+}
+
+fn fedaif_config() -> Config {
     let mut c = Config::default();
     c.global.prefix = FileName::new(PREFIX).expect("a valid file prefix");
     // Dead nodes are cleaned by one process at a time ([`cleanup_dead_nodes`], called by
@@ -151,10 +254,16 @@ fn pubsub(
 }
 
 /// A publisher on `svc` with the given behaviour towards a subscriber that stops reading.
-fn publisher(svc: &Factory, on_full: OnFull) -> Result<Pub, TransportError> {
+/// Its samples hold `max_len` bytes (one preallocated segment), or grow from 256 bytes by
+/// powers of two when `None`.
+fn publisher(svc: &Factory, on_full: OnFull, max_len: Option<usize>) -> Result<Pub, TransportError> {
+    let (len, strategy) = match max_len {
+        Some(len) => (len.max(8), AllocationStrategy::Static),
+        None => (256, AllocationStrategy::PowerOfTwo),
+    };
     svc.publisher_builder()
-        .initial_max_slice_len(256)
-        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .initial_max_slice_len(len)
+        .allocation_strategy(strategy)
         .set_backpressure_handler(move |i: &BackpressureInfo| match on_full {
             OnFull::Fail if i.elapsed_time > DELIVERY_TIMEOUT => BackpressureAction::DiscardDataAndFail,
             OnFull::Skip if i.elapsed_time > SKIP_AFTER => BackpressureAction::DiscardData,
@@ -190,13 +299,15 @@ fn ports(
     actions: &Factory,
     blocks: &Factory,
     on_full: OnFull,
+    sizing: Sizing,
 ) -> Result<(Vec<(Topic, Pub)>, Vec<(Topic, Sub)>), TransportError> {
-    let publisher = |svc: &Factory| publisher(svc, on_full);
+    let block_publisher = |svc: &Factory| publisher(svc, on_full, sizing.max_block);
+    let control_publisher = |svc: &Factory| publisher(svc, on_full, sizing.max_control);
     let subscriber = |svc: &Factory| svc.subscriber_builder().create().map_err(io("creating a subscriber"));
     Ok(match role {
         // The world publishes blocks too: answers to repair requests from its archive.
         Role::World => (
-            vec![(Topic::Blocks, publisher(blocks)?)],
+            vec![(Topic::Blocks, block_publisher(blocks)?)],
             vec![
                 (Topic::Actions, subscriber(actions)?),
                 (Topic::Blocks, subscriber(blocks)?),
@@ -204,8 +315,8 @@ fn ports(
         ),
         Role::Robot(_) => (
             vec![
-                (Topic::Actions, publisher(actions)?),
-                (Topic::Blocks, publisher(blocks)?),
+                (Topic::Actions, control_publisher(actions)?),
+                (Topic::Blocks, block_publisher(blocks)?),
             ],
             vec![
                 (Topic::Control, subscriber(&control[0])?),
@@ -213,7 +324,7 @@ fn ports(
             ],
         ),
         Role::Tap(_) => (
-            vec![(Topic::Blocks, publisher(blocks)?)],
+            vec![(Topic::Blocks, block_publisher(blocks)?)],
             vec![(Topic::Blocks, subscriber(blocks)?)],
         ),
     })
@@ -254,6 +365,13 @@ impl Iox2 {
 
     /// [`Iox2::open`] with the given behavior towards a subscriber that stops reading.
     pub fn open_with(run: &str, role: Role, team: usize, on_full: OnFull) -> Result<Self, TransportError> {
+        Self::open_sized(run, role, Sizing::team(team), on_full)
+    }
+
+    /// [`Iox2::open_with`] with publishers sized by `sizing` (the world and the robots
+    /// size theirs from the team specification: see [`Sizing`]).
+    pub fn open_sized(run: &str, role: Role, sizing: Sizing, on_full: OnFull) -> Result<Self, TransportError> {
+        let team = sizing.team;
         let cfg = config();
         let name = match role {
             Role::World => format!("fedaif-world-{run}"),
@@ -267,7 +385,7 @@ impl Iox2 {
             .map_err(io("creating the iceoryx2 node"))?;
         // Install iceoryx2's SIGINT/SIGTERM handler now, so a signal is seen by `poll`.
         let _ = node.wait(Duration::ZERO);
-        let nodes = team + 2 + EXTRA_TAPS;
+        let nodes = sizing.nodes();
         let service = |topic: &str, publishers: usize, subscribers: usize| {
             pubsub(&node, run, topic, publishers, subscribers, nodes)
         };
@@ -280,9 +398,9 @@ impl Iox2 {
             Role::Tap(_) => Vec::new(),
         };
         let actions = service("actions", team, 1 + EXTRA_TAPS)?;
-        let blocks = service("blocks", team + 1 + EXTRA_TAPS, team + 1 + EXTRA_TAPS)?;
-        let (publishers, subscribers) = ports(role, &control, &actions, &blocks, on_full)?;
-        let publisher = |svc: &Factory| publisher(svc, on_full);
+        let blocks = service("blocks", sizing.block_ports(), sizing.block_ports())?;
+        let (publishers, subscribers) = ports(role, &control, &actions, &blocks, on_full, sizing)?;
+        let publisher = |svc: &Factory| publisher(svc, on_full, sizing.max_control);
         let bell_service = |who: &str| bell(&node, run, who, team, nodes);
         let control_publishers = match role {
             Role::World => control.iter().map(publisher).collect::<Result<Vec<_>, _>>()?,

@@ -8,6 +8,8 @@
 //! same seed exactly: the same actions, rewards and final natural parameters, because
 //! every robot fuses each round's increments by sender id through its ledger.
 
+#[allow(unsafe_code)]
+pub mod cleanup;
 pub mod faults;
 #[allow(unsafe_code)]
 pub mod iox2;
@@ -102,4 +104,11 @@ pub enum RuntimeError {
         /// The team size.
         team: usize,
     },
+}
+
+impl RuntimeError {
+    /// The run was stopped by a termination request (SIGINT or SIGTERM), not a failure.
+    pub fn is_interrupted(&self) -> bool {
+        matches!(self, Self::Transport(TransportError::Interrupted))
+    }
 }

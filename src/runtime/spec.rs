@@ -221,6 +221,26 @@ impl<T: Testbed> TeamSpec<T> {
         self.rounds
     }
 
+    /// The largest block a party of this team publishes, in bytes: a block of each kind
+    /// holds at most its dimension's entries (a snapshot the whole natural parameter), a
+    /// repair request at most [`REQUEST_MAX`](super::robot::REQUEST_MAX) (robot, round)
+    /// pairs, and requests always travel in f64.
+    pub fn max_block_len(&self) -> usize {
+        let s = T::schema(&self.settings.config);
+        let count = [s.param_dim, s.contexts, s.unknowns, s.resources]
+            .into_iter()
+            .map(|d| d as usize)
+            .chain([super::robot::REQUEST_MAX])
+            .max()
+            .unwrap_or(0);
+        crate::wire::block_len(count, Encoding::F64)
+    }
+
+    /// The largest control or action message of this team, in bytes.
+    pub fn max_control_len(&self) -> usize {
+        super::protocol::Message::<T>::max_len(self.robots)
+    }
+
     /// The global round of local round `round` of episode `e` (unique within a run, so
     /// blocks of different episodes never mix); in range by construction.
     pub fn global_round(&self, e: u64, round: u32) -> u32 {

@@ -87,6 +87,22 @@ pub enum LaunchError {
         /// How it ended.
         status: std::process::ExitStatus,
     },
+    /// Results could not be written where asked, and were written to a fallback file.
+    #[error("writing {what} to {} failed ({source}); they are saved in {} instead", path.display(), fallback.display())]
+    SavedElsewhere {
+        /// What was written.
+        what: &'static str,
+        /// Where it was asked for.
+        path: PathBuf,
+        /// Where it is.
+        fallback: PathBuf,
+        /// Why the first write failed.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Stopped by SIGINT or SIGTERM.
+    #[error("interrupted by a signal")]
+    Interrupted,
     /// After repair the beliefs are not the centralized posterior (tolerant runs).
     #[error("after repair the team's beliefs are not the centralized posterior: {}", .0.join("; "))]
     Checks(Vec<String>),

@@ -17,10 +17,11 @@ pub use output::print_report;
 use std::process::ExitCode;
 use std::time::Duration;
 
+use super::cleanup::{CLEANUP_LIMIT, clean_earlier_runs};
 use super::faults::Faulty;
-use super::iox2::{Iox2, OnFull, Role, cleanup_dead_nodes};
+use super::iox2::{Iox2, OnFull, Role, Sizing};
 use super::world::WorldReport;
-use super::{TeamSpec, run_robot, world::run_world_for};
+use super::{TeamSpec, run_robot, world::run_world_watched};
 use crate::testbed::{Testbed, TestbedName, Visit};
 use crate::wire::Encoding;
 use args::{check_run_id, child_spec, child_testbed};
@@ -39,14 +40,13 @@ pub fn world_main(args: &WorldArgs) -> Result<()> {
             world_for::<T>(self.0, child_spec(self.1.as_ref(), &self.0.team)?)
         }
     }
-    testbed.visit(W(args, file))
+    exit_if_interrupted(testbed.visit(W(args, file)))
 }
 
 fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> Result<()> {
     args.out.prepare()?;
-    if let Err(e) = cleanup_dead_nodes() {
-        tracing::warn!("fedaif world: cleaning up after earlier crashed runs: {e}");
-    }
+    let outcome = clean_earlier_runs(CLEANUP_LIMIT, &std::sync::atomic::AtomicBool::new(false));
+    super::cleanup::report("fedaif world", &outcome);
     let stop_after = match args.stop_after {
         Some(s) if s.is_finite() && (0.0..=1e9).contains(&s) => Some(Duration::from_secs_f64(s)),
         Some(s) => {
@@ -58,23 +58,28 @@ fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> Result<()> {
         }
         None => None,
     };
-    let mut t = Iox2::open_with(&args.run, Role::World, spec.robots(), on_full(&spec)).map_err(|source| {
+    let mut t = Iox2::open_sized(&args.run, Role::World, sizing(&spec), on_full(&spec)).map_err(|source| {
         LaunchError::Transport {
             who: "the world".into(),
             source,
         }
     })?;
-    let report = run_world_for(&mut t, &spec, stop_after)?;
+    let bar = progress_bar(spec.episodes(), stop_after);
+    let report = run_world_watched(&mut t, &spec, stop_after, &mut |p| show_progress(&bar, p, stop_after))?;
+    bar.finish_and_clear();
     drop(t);
-    print_report(&mut std::io::stdout(), &spec, &report).map_err(|e| LaunchError::Process {
+    print_report(&mut std::io::stdout(), &spec, &report, stop_after).map_err(|e| LaunchError::Process {
         what: "printing the report".into(),
         source: e,
     })?;
     if let Some(path) = &args.out.json {
-        write_json(path, &spec, &report).map_err(LaunchError::file("writing the results", path))?;
+        save("the results", path, "json", &|p| write_json(p, &spec, &report))?;
     }
     if let Some(dir) = &args.out.hdr_log {
-        write_hdr_logs(dir, &report).map_err(LaunchError::file("writing interval logs into", dir))?;
+        save("the interval logs", dir, "hdr", &|p| write_hdr_logs(p, &report))?;
+    }
+    if report.interrupted {
+        return Err(LaunchError::Interrupted);
     }
     if spec.tolerant() {
         let failed = soak_failures(&spec, &report);
@@ -83,6 +88,93 @@ fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Episodes from which a team shows a progress bar (a soak always does).
+const PROGRESS_FROM: u64 = 20;
+
+/// A progress bar on stderr for a long run (many episodes, or a soak), drawn only when
+/// stderr is a terminal.
+fn progress_bar(episodes: u64, until: Option<Duration>) -> indicatif::ProgressBar {
+    use std::io::IsTerminal;
+    if !std::io::stderr().is_terminal() || (until.is_none() && episodes < PROGRESS_FROM) {
+        return indicatif::ProgressBar::hidden();
+    }
+    let (len, unit) = match until {
+        Some(d) => (d.as_secs().max(1), "s"),
+        None => (episodes, "episodes"),
+    };
+    let bar = indicatif::ProgressBar::new(len);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "{{elapsed_precise}} [{{bar:30}}] {{pos}}/{{len}} {unit} ({{eta}} left) {{msg}}"
+        ))
+        .expect("a valid template")
+        .progress_chars("=> "),
+    );
+    bar
+}
+
+fn show_progress(bar: &indicatif::ProgressBar, p: super::world::Progress, until: Option<Duration>) {
+    let rate = p.rounds as f64 / p.elapsed.as_secs_f64().max(1e-9);
+    match until {
+        Some(_) => bar.set_position(p.elapsed.as_secs()),
+        None => bar.set_position(p.episodes),
+    }
+    bar.set_message(format!(
+        "{} episodes, {rate:.0} rounds/s, crashes {}, recoveries {}, repair requests {}, retransmitted {}",
+        p.episodes, p.crashes, p.recoveries, p.requests, p.retransmitted
+    ));
+}
+
+/// Write `what` to `path`; if that fails, write it to a fallback in the temporary
+/// directory instead and fail naming both, so that a run's results are never lost.
+fn save(
+    what: &'static str,
+    path: &std::path::Path,
+    ext: &str,
+    write: &dyn Fn(&std::path::Path) -> std::io::Result<()>,
+) -> Result<()> {
+    let Err(source) = write(path) else {
+        return Ok(());
+    };
+    let fallback = std::env::temp_dir().join(format!("fedaif-{}-{what}.{ext}", std::process::id()).replace(' ', "-"));
+    match write(&fallback) {
+        Ok(()) => Err(LaunchError::SavedElsewhere {
+            what,
+            path: path.to_path_buf(),
+            fallback,
+            source,
+        }),
+        Err(_) => Err(LaunchError::File {
+            what: "writing the results to",
+            path: path.to_path_buf(),
+            source,
+        }),
+    }
+}
+
+/// Exit quietly with status 130 when a child was stopped by SIGINT or SIGTERM (its
+/// resources are released by then; the launcher prints the one line).
+fn exit_if_interrupted(r: Result<()>) -> Result<()> {
+    match r {
+        Err(LaunchError::Interrupted) => std::process::exit(130),
+        Err(LaunchError::Run(e)) if e.is_interrupted() => std::process::exit(130),
+        Err(LaunchError::Transport {
+            source: super::TransportError::Interrupted,
+            ..
+        }) => std::process::exit(130),
+        r => r,
+    }
+}
+
+/// The team's services and this party's publishers, sized from the specification.
+fn sizing<T: Testbed>(spec: &TeamSpec<T>) -> Sizing {
+    Sizing {
+        team: spec.robots(),
+        max_block: Some(spec.max_block_len()),
+        max_control: Some(spec.max_control_len()),
+    }
 }
 
 /// A tolerant team skips a stalled subscriber instead of failing.
@@ -142,7 +234,7 @@ pub fn robot_main(args: &RobotArgs) -> Result<()> {
             robot_for::<T>(self.0, child_spec(self.1.as_ref(), &self.0.team)?)
         }
     }
-    testbed.visit(R(args, file))
+    exit_if_interrupted(testbed.visit(R(args, file)))
 }
 
 fn robot_for<T: Testbed>(args: &RobotArgs, spec: TeamSpec<T>) -> Result<()> {
@@ -153,7 +245,7 @@ fn robot_for<T: Testbed>(args: &RobotArgs, spec: TeamSpec<T>) -> Result<()> {
         });
     }
     let faults = args.faults.config(&spec, args.id)?;
-    let t = Iox2::open_with(&args.run, Role::Robot(args.id), spec.robots(), on_full(&spec)).map_err(|source| {
+    let t = Iox2::open_sized(&args.run, Role::Robot(args.id), sizing(&spec), on_full(&spec)).map_err(|source| {
         LaunchError::Transport {
             who: format!("robot {}", args.id),
             source,

@@ -27,17 +27,57 @@ fn percentiles(h: &Histogram<u64>, scale: f64) -> String {
     )
 }
 
-/// Print the run's report: episodes, latency percentiles, message sizes.
-pub fn print_report<T: Testbed>(out: &mut dyn Write, spec: &TeamSpec<T>, r: &WorldReport) -> std::io::Result<()> {
+/// `n` and the noun, plural when `n` is not 1 ("1 robot", "3 robots").
+pub(super) fn count(n: u64, one: &str, many: &str) -> String {
+    format!("{n} {}", if n == 1 { one } else { many })
+}
+
+/// What an arm's name means, in a line.
+fn arm_legend(name: &str) -> String {
+    let mut parts = name.splitn(2, '-');
+    let fusion = match parts.next() {
+        Some("CF") => "exact fusion (CF: only new evidence is added, the common prior counts once)",
+        Some("NF") => "naive fusion (NF: local posteriors multiplied, the common prior counted once per robot)",
+        Some("CI") => "covariance-intersection fusion (CI)",
+        _ => "fusion as named",
+    };
+    let plan = match parts.next() {
+        Some("NP") => "every robot plans alone (NP)",
+        Some("CP-mean") => "coordinated planning on the teammates' anticipated mean increments (CP-mean)",
+        Some("CP-exact") => "coordinated planning by exact conditional information gain (CP-exact)",
+        _ => "planning as named",
+    };
+    format!("arm {name} = {fusion}, {plan}")
+}
+
+/// Print the run's report: episodes, latency percentiles, message sizes, and a summary
+/// with a legend. `until` is a soak's time bound (episodes run until it has passed).
+pub fn print_report<T: Testbed>(
+    out: &mut dyn Write,
+    spec: &TeamSpec<T>,
+    r: &WorldReport,
+    until: Option<Duration>,
+) -> std::io::Result<()> {
+    let episodes = match until {
+        Some(d) => format!("episodes until {:.0} s have passed", d.as_secs_f64()),
+        None => count(spec.episodes(), "episode", "episodes"),
+    };
     writeln!(
         out,
-        "fedaif team: {}, {} robots, arm {}, {} episode(s), seed {}",
+        "fedaif team: {}, {}, arm {}, {}, seed {}",
         T::describe(spec.config()),
-        spec.robots(),
+        count(spec.robots() as u64, "robot", "robots"),
         spec.arm().name,
-        spec.episodes(),
+        episodes,
         spec.seed()
     )?;
+    if r.interrupted {
+        writeln!(
+            out,
+            "  interrupted by a signal: the report covers the {} completed",
+            count(r.episodes.len() as u64, "episode", "episodes")
+        )?;
+    }
     for e in &r.episodes {
         writeln!(
             out,
@@ -54,11 +94,15 @@ pub fn print_report<T: Testbed>(out: &mut dyn Write, spec: &TeamSpec<T>, r: &Wor
     writeln!(out, "  commitment hop     {}", percentiles(&r.hist.hop, 1e3))?;
     writeln!(out, "  act phase / step   {}", percentiles(&r.hist.act_step, 1e3))?;
     writeln!(out, "  fusion phase       {}", percentiles(&r.hist.fusion, 1e3))?;
-    writeln!(out, "\nblocks by kind     count  payload B/block  wire B/block")?;
+    writeln!(
+        out,
+        "\n{:<20} {:>8} {:>16} {:>13}",
+        "blocks by kind", "count", "payload B/block", "wire B/block"
+    )?;
     for (kind, k) in &r.kinds {
         writeln!(
             out,
-            "  {:<16} {:>6} {:>16.1} {:>13.1}",
+            "  {:<18} {:>8} {:>16.1} {:>13.1}",
             kind,
             k.blocks,
             k.payload as f64 / k.blocks.max(1) as f64,
@@ -90,7 +134,55 @@ pub fn print_report<T: Testbed>(out: &mut dyn Write, spec: &TeamSpec<T>, r: &Wor
     if spec.tolerant() {
         print_resilience(out, spec, r)?;
     }
-    Ok(())
+    print_summary(out, spec, r, bytes)
+}
+
+/// The last lines of the report: the means over episodes and what they mean.
+fn print_summary<T: Testbed>(
+    out: &mut dyn Write,
+    spec: &TeamSpec<T>,
+    r: &WorldReport,
+    bytes: u64,
+) -> std::io::Result<()> {
+    let rewards: Vec<f64> = r.episodes.iter().map(|e| e.reward).collect();
+    let kls: Vec<f64> = r.episodes.iter().map(|e| e.kl).collect();
+    writeln!(
+        out,
+        "\nsummary over {}",
+        count(r.episodes.len() as u64, "episode", "episodes")
+    )?;
+    if rewards.is_empty() {
+        writeln!(out, "  no episode completed")?;
+    } else {
+        let reward = crate::experiment::stats::mean_ci(&rewards);
+        let kl = crate::experiment::stats::mean_ci(&kls);
+        let ci = |m: &crate::experiment::stats::MeanCi, digits: usize| {
+            if m.n < 2 {
+                format!("{:.digits$} (one episode: no interval)", m.mean)
+            } else {
+                format!("{:.digits$} ± {:.digits$}", m.mean, m.half_width)
+            }
+        };
+        writeln!(out, "  reward (team total)       {}", ci(&reward, 2))?;
+        writeln!(
+            out,
+            "  KL(robot || central)      {:.3e} mean, {:.3e} max",
+            kl.mean,
+            kls.iter().copied().fold(0.0, f64::max)
+        )?;
+    }
+    writeln!(
+        out,
+        "  bytes per round           {:.0} on the wire ({})",
+        bytes as f64 / r.rounds.max(1) as f64,
+        count(r.rounds, "round", "rounds")
+    )?;
+    writeln!(out, "legend")?;
+    writeln!(out, "  {}", arm_legend(&spec.arm().name))?;
+    writeln!(
+        out,
+        "  reward: mean ± 95% CI (Student t) over episodes; KL(robot || central): divergence of each robot's belief from the centralized posterior of all the team's data, averaged over synchronizations and robots (near 0: the robots hold the central belief)"
+    )
 }
 
 /// The fault-tolerance part of the report: faults, repair, crashes, and the checks.

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use rand::Rng;
 
 use super::super::TeamSpec;
-use super::super::iox2::cleanup_dead_nodes;
+use super::super::cleanup::{self, CLEANUP_LIMIT, Outcome, clean_earlier_runs};
 use super::args::{FaultArgs, OutputArgs, SpecFile, check_run_id};
 use super::error::{LaunchError, Result};
 use crate::testbed::{Testbed, TestbedName};
@@ -81,12 +81,6 @@ pub(super) fn launch<T: Testbed>(
         ),
     };
     check_run_id(&run)?;
-    // A failed clean-up does not stop this run: its services have names of their own.
-    match cleanup_dead_nodes() {
-        Ok(0) => {}
-        Ok(stale) => tracing::info!("fedaif: removed {stale} dead iceoryx2 node(s) left by an earlier run"),
-        Err(e) => tracing::warn!("fedaif: cleaning up after earlier crashed runs: {e}"),
-    }
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).map_err(|source| LaunchError::Process {
@@ -94,8 +88,27 @@ pub(super) fn launch<T: Testbed>(
             source,
         })?;
     }
+    // A failed or slow clean-up does not stop this run: its services have names of their
+    // own. It is bounded, and a signal ends the wait for it.
+    let outcome = clean_earlier_runs(CLEANUP_LIMIT, &stop);
+    if matches!(outcome, Outcome::Interrupted) {
+        eprintln!("fedaif: interrupted while cleaning up after earlier runs; nothing was started");
+        return Ok(ExitCode::from(130));
+    }
+    cleanup::report("fedaif", &outcome);
     let team = Team::write(spec, faults, run)?;
-    let mut parties = team.start(spec.robots(), out, soak)?;
+    // A soak's verdict reads the world's checks from its JSON results: into the file
+    // asked for, or a temporary one removed at the end.
+    let mut out = out.clone();
+    let _remove_json = match (&soak, &out.json) {
+        (Some(_), None) => {
+            let p = std::env::temp_dir().join(format!("fedaif-{}-{}.soak.json", std::process::id(), team.run));
+            out.json = Some(p.clone());
+            Some(RemoveOnDrop(p))
+        }
+        _ => None,
+    };
+    let mut parties = team.start(spec.robots(), &out, soak)?;
     let began = Instant::now();
     let mut soaker = Soaker {
         plan: soak,
@@ -105,15 +118,45 @@ pub(super) fn launch<T: Testbed>(
         seed: spec.seed(),
     };
     let result = supervise(&team, &mut parties, &stop, &mut soaker);
-    let _ = cleanup_dead_nodes();
-    if soak.is_some() && result.is_ok() {
-        println!(
-            "soak: {} robot(s) killed with SIGKILL and restarted, {:.1} s",
-            soaker.kills,
-            began.elapsed().as_secs_f64()
-        );
+    // What the team's processes left if any was killed (never blocks the exit for long).
+    let _ = clean_earlier_runs(CLEANUP_LIMIT, &AtomicBool::new(false));
+    if soak.is_some() {
+        let verdict = soak_verdict(&result, out.json.as_deref(), soaker.kills, began.elapsed());
+        println!("{verdict}");
+        if verdict.starts_with("soak FAIL") && result.is_ok() {
+            return Ok(ExitCode::from(1));
+        }
     }
     result
+}
+
+/// A soak's last line: PASS, or FAIL naming what failed.
+fn soak_verdict(result: &Result<ExitCode>, json: Option<&Path>, kills: u64, took: Duration) -> String {
+    let killed = format!(
+        "{} killed with SIGKILL and restarted, {:.1} s",
+        super::output::count(kills, "robot", "robots"),
+        took.as_secs_f64()
+    );
+    let results: Option<serde_json::Value> = json
+        .and_then(|p| std::fs::read_to_string(p).ok())
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let failures: Vec<String> = results
+        .as_ref()
+        .and_then(|v| v["failures"].as_array().cloned())
+        .unwrap_or_default()
+        .iter()
+        .filter_map(|f| f.as_str().map(str::to_string))
+        .collect();
+    match result {
+        Ok(code) if *code == ExitCode::from(130) => format!("soak FAIL: interrupted by a signal ({killed})"),
+        Ok(_) if results.is_none() => format!("soak FAIL: the world's results could not be read ({killed})"),
+        Ok(_) if failures.is_empty() => format!(
+            "soak PASS: every robot's belief equals the centralized posterior, every ledger the data log, no improper belief ({killed})"
+        ),
+        Ok(_) => format!("soak FAIL: {} ({killed})", failures.join("; ")),
+        Err(e) if !failures.is_empty() => format!("soak FAIL: {} ({e})", failures.join("; ")),
+        Err(e) => format!("soak FAIL: {e} ({killed})"),
+    }
 }
 
 /// What starting a team's processes needs: the executable, the run, the specification
@@ -237,9 +280,10 @@ impl Soaker {
             let _ = p.child.kill();
             let _ = p.child.wait();
             // The dead robot's ports go before its successor opens its own.
-            if let Err(e) = cleanup_dead_nodes() {
-                tracing::warn!("fedaif soak: cleaning up after the killed robot: {e}");
-            }
+            cleanup::report(
+                "fedaif soak",
+                &clean_earlier_runs(CLEANUP_LIMIT, &AtomicBool::new(false)),
+            );
             self.kills += 1;
             tracing::warn!(
                 "fedaif soak: killed robot {} at {:.1} s (kill {}); restarting it",
@@ -258,8 +302,10 @@ impl Soaker {
 fn supervise(team: &Team, parties: &mut [Party], stop: &AtomicBool, soaker: &mut Soaker) -> Result<ExitCode> {
     loop {
         if stop.load(Ordering::Relaxed) {
-            tracing::warn!("fedaif: stopping on a signal");
             stop_all(parties, Duration::from_secs(3));
+            eprintln!(
+                "fedaif: interrupted: every process of the team is stopped (the report above covers what completed)"
+            );
             return Ok(ExitCode::from(130));
         }
         for p in parties.iter_mut().filter(|p| p.status.is_none()) {

@@ -27,6 +27,7 @@ mod phases;
 mod repair;
 
 pub use inbox::FUTURE_ROUNDS;
+pub use repair::REQUEST_MAX;
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};

@@ -19,7 +19,7 @@ const REQUEST_GRACE: Duration = Duration::from_millis(5);
 /// How often a robot repeats its request while something is still missing.
 pub(super) const REQUEST_RETRY: Duration = Duration::from_millis(40);
 /// Realized messages named in one request block (bounds the burst of answers).
-const REQUEST_MAX: usize = 24;
+pub const REQUEST_MAX: usize = 24;
 
 impl<T: Testbed> Robot<'_, T> {
     /// The local round (within the episode) of global round `round`, if it is in it.

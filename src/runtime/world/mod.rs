@@ -152,6 +152,35 @@ pub fn run_world_for<T: Testbed>(
     spec: &TeamSpec<T>,
     stop_after: Option<Duration>,
 ) -> Result<WorldReport, RuntimeError> {
+    run_world_watched(t, spec, stop_after, &mut |_| {})
+}
+
+/// How far a run has got, after each episode (for a progress display).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Progress {
+    /// Episodes completed.
+    pub episodes: u64,
+    /// Rounds completed.
+    pub rounds: u64,
+    /// Time since the handshake.
+    pub elapsed: Duration,
+    /// Robots presumed dead so far (tolerant runs).
+    pub crashes: u64,
+    /// Robots admitted again so far.
+    pub recoveries: u64,
+    /// Repair requests seen so far.
+    pub requests: u64,
+    /// Retransmitted blocks seen so far.
+    pub retransmitted: u64,
+}
+
+/// [`run_world_for`], calling `progress` after every episode.
+pub fn run_world_watched<T: Testbed>(
+    t: &mut dyn super::Transport,
+    spec: &TeamSpec<T>,
+    stop_after: Option<Duration>,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<WorldReport, RuntimeError> {
     let n = spec.robots();
     let mut sv = Server {
         spec,
@@ -168,6 +197,7 @@ pub fn run_world_for<T: Testbed>(
     let began = Instant::now();
     let mut episodes = Vec::with_capacity(spec.episodes().min(1 << 16) as usize);
     let mut total_rounds = 0u64;
+    let mut interrupted = false;
     for e in 0..spec.episodes() {
         let mut referee = Referee::<T>::new(spec.config(), spec.seed(), spec.trial() + e);
         sv.episode = e;
@@ -175,7 +205,7 @@ pub fn run_world_for<T: Testbed>(
         sv.w.archive.clear();
         sv.manifests.clear();
         sv.asked.clear();
-        let rounds = play_episode(
+        let played = play_episode(
             &mut referee,
             &mut Remote {
                 sv: &mut sv,
@@ -183,10 +213,30 @@ pub fn run_world_for<T: Testbed>(
                 round_start: 0,
                 step_start: None,
             },
-        )?;
+        )
+        .and_then(|rounds| {
+            let last = e + 1 == spec.episodes() || stop_after.is_some_and(|d| began.elapsed() >= d);
+            Ok((rounds, last, end_episode(&mut sv, t, &mut referee, e, rounds, last)?))
+        });
+        // A termination request ends the run with the report of the episodes completed.
+        let (rounds, last, episode) = match played {
+            Err(e) if e.is_interrupted() => {
+                interrupted = true;
+                break;
+            }
+            r => r?,
+        };
         total_rounds += u64::from(rounds);
-        let last = e + 1 == spec.episodes() || stop_after.is_some_and(|d| began.elapsed() >= d);
-        episodes.push(end_episode(&mut sv, t, &mut referee, e, rounds, last)?);
+        episodes.push(episode);
+        progress(Progress {
+            episodes: episodes.len() as u64,
+            rounds: total_rounds,
+            elapsed: began.elapsed(),
+            crashes: sv.res.crashes,
+            recoveries: sv.res.recoveries,
+            requests: sv.w.requests_seen,
+            retransmitted: sv.w.retransmitted_seen,
+        });
         if last {
             break;
         }
@@ -208,6 +258,7 @@ pub fn run_world_for<T: Testbed>(
         hist: sv.w.hist,
         elapsed: began.elapsed(),
         resilience: res,
+        interrupted,
     })
 }
 

@@ -101,6 +101,8 @@ pub struct WorldReport {
     pub elapsed: Duration,
     /// Repair and fault-tolerance figures.
     pub resilience: Resilience,
+    /// The run was stopped by SIGINT or SIGTERM: `episodes` holds those that completed.
+    pub interrupted: bool,
 }
 
 /// What the world saw of faults and repair over a run.

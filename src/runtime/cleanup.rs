@@ -1,0 +1,369 @@
+//! Clean-up of what earlier fedaif runs left in iceoryx2's folders, bounded in time and
+//! interruptible: half-created shared-memory files, node entries without a monitor, dead
+//! nodes and services no live node uses. Only names with fedaif's prefix are touched,
+//! and nothing of a live process: a file or node entry is stale when the process its
+//! name carries is gone, a half-created file also when it has stayed so for
+//! [`STALE_AGE`], and a service when no node uses it and it is older than that.
+//!
+//! The layout (iceoryx2 0.10, Linux): shared memory in `/dev/shm/fedaif_<hash>_<ids>.<kind>`
+//! (`.data`, `.connection`, `.dynamic`, `.event_mgmt`, ...), node entries in
+//! `/tmp/iceoryx2/nodes/<node id>/` beside their monitor `fedaif_<node id>.node_monitor`,
+//! static service files in `/tmp/iceoryx2/services/`. Node and port ids are 128-bit
+//! numbers whose bits 64 to 95 are the pid of the process that made them. A
+//! shared-memory file is write-only until its creator has initialized it: one that stays
+//! so belongs to a creator that died, and iceoryx2 itself would wait for it forever.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime};
+
+use iceoryx2::prelude::*;
+
+use super::iox2::{PREFIX, cleanup_dead_nodes, config};
+
+/// How long a half-created file or entry of a live process may stay so before it counts
+/// as stale (creating one takes microseconds).
+pub const STALE_AGE: Duration = Duration::from_secs(10);
+
+/// How long a launcher or world waits for the clean-up before it starts its run anyway.
+pub const CLEANUP_LIMIT: Duration = Duration::from_secs(10);
+
+/// The shared-memory folder iceoryx2 uses on Linux.
+pub const SHM_DIR: &str = "/dev/shm";
+
+/// What a clean-up removed, and what it could not.
+#[derive(Debug, Default, Clone)]
+pub struct Cleaned {
+    /// Half-created shared-memory files removed.
+    pub half_created: usize,
+    /// Node entries without a monitor or details removed.
+    pub orphan_nodes: usize,
+    /// Dead nodes removed by iceoryx2 (with their ports and connections).
+    pub dead_nodes: usize,
+    /// Services that no node uses any more, removed.
+    pub orphan_services: usize,
+    /// What could not be removed, and why.
+    pub left: Vec<(PathBuf, String)>,
+}
+
+impl Cleaned {
+    /// Anything removed at all.
+    pub fn removed(&self) -> usize {
+        self.half_created + self.orphan_nodes + self.dead_nodes + self.orphan_services
+    }
+}
+
+/// How a bounded clean-up ended.
+#[derive(Debug)]
+pub enum Outcome {
+    /// Finished in time.
+    Done(Cleaned),
+    /// Still running at the limit (it goes on in the background; the run starts anyway).
+    TimedOut(Duration),
+    /// `stop` was raised (SIGINT or SIGTERM) while waiting.
+    Interrupted,
+}
+
+/// The one line to print when something is left that fedaif cannot remove.
+pub const BY_HAND: &str = "when no fedaif team runs, remove them by hand: rm -rf /dev/shm/fedaif_* /tmp/iceoryx2/nodes/*fedaif* /tmp/iceoryx2/services/fedaif_*, and node folders under /tmp/iceoryx2/nodes/ that hold fedaif_ files";
+
+/// Clean up after earlier runs for at most `limit`, returning early when `stop` is raised.
+/// The work runs on its own thread: a clean-up stuck inside iceoryx2 never holds up the
+/// caller beyond `limit`.
+pub fn clean_earlier_runs(limit: Duration, stop: &AtomicBool) -> Outcome {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let spawned = std::thread::Builder::new()
+        .name("fedaif-cleanup".into())
+        .spawn(move || {
+            let _ = tx.send(clean_now());
+        });
+    if spawned.is_err() {
+        return Outcome::Done(clean_now());
+    }
+    let start = Instant::now();
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            return Outcome::Interrupted;
+        }
+        let left = limit.saturating_sub(start.elapsed());
+        if left.is_zero() {
+            return Outcome::TimedOut(limit);
+        }
+        match rx.recv_timeout(left.min(Duration::from_millis(20))) {
+            Ok(c) => return Outcome::Done(c),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return Outcome::Done(Cleaned::default()),
+        }
+    }
+}
+
+/// Report a bounded clean-up's outcome in at most two lines (`who` names the caller).
+pub fn report(who: &str, outcome: &Outcome) {
+    match outcome {
+        Outcome::Done(c) => {
+            if c.removed() > 0 {
+                tracing::info!(
+                    "{who}: removed what earlier runs left: {} dead iceoryx2 node(s), {} half-removed node entries, {} half-created shared-memory file(s), {} unused service(s)",
+                    c.dead_nodes,
+                    c.orphan_nodes,
+                    c.half_created,
+                    c.orphan_services
+                );
+            }
+            if let Some((path, why)) = c.left.first() {
+                tracing::warn!(
+                    "{who}: could not remove {} file(s) left by earlier runs (first: {}: {why}); {BY_HAND}",
+                    c.left.len(),
+                    path.display()
+                );
+            }
+        }
+        Outcome::TimedOut(limit) => tracing::warn!(
+            "{who}: cleaning up after earlier runs took longer than {:.0} s; starting anyway ({BY_HAND})",
+            limit.as_secs_f64()
+        ),
+        Outcome::Interrupted => {}
+    }
+}
+
+/// Every step, at once, on the calling thread.
+pub fn clean_now() -> Cleaned {
+    let mut c = Cleaned::default();
+    remove_half_created(Path::new(SHM_DIR), &mut c);
+    let root = config().global.root_path().to_string();
+    let nodes = Path::new(&root).join("nodes");
+    remove_orphan_nodes(&nodes, false, &mut c);
+    match cleanup_dead_nodes() {
+        Ok(n) => c.dead_nodes = n,
+        // What iceoryx2 could not remove, the next step does, or reports.
+        Err(e) => tracing::debug!("iceoryx2's clean-up of dead nodes: {e}"),
+    }
+    remove_orphan_nodes(&nodes, true, &mut c);
+    remove_orphan_services(&Path::new(&root).join("services"), &mut c);
+    c
+}
+
+/// Whether process `pid` runs (a zombie, dead but not yet reaped, does not).
+fn alive(pid: u32) -> bool {
+    if pid == 0 {
+        return false;
+    }
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state follows the command name, which is in parentheses.
+        Ok(stat) => stat
+            .rsplit_once(')')
+            .is_none_or(|(_, rest)| !rest.trim_start().starts_with(['Z', 'X'])),
+        Err(_) => false,
+    }
+}
+
+/// The pid carried by an iceoryx2 node or port id (bits 64 to 95).
+fn pid_of(id: u128) -> u32 {
+    (id >> 64) as u32
+}
+
+/// The ids (decimal numbers of 20 digits or more) in a file name.
+fn ids_in(name: &str) -> impl Iterator<Item = u128> + '_ {
+    name.split(['_', '.'])
+        .filter(|p| p.len() >= 20 && p.bytes().all(|b| b.is_ascii_digit()))
+        .filter_map(|p| p.parse::<u128>().ok())
+}
+
+fn age(meta: &std::fs::Metadata) -> Duration {
+    meta.modified()
+        .ok()
+        .and_then(|m| SystemTime::now().duration_since(m).ok())
+        .unwrap_or(Duration::ZERO)
+}
+
+fn is_ours(name: &str) -> bool {
+    name.as_bytes().starts_with(PREFIX)
+}
+
+/// Remove fedaif's shared-memory files that were never initialized (still write-only):
+/// those of a port whose process is gone at once, the rest after [`STALE_AGE`].
+fn remove_half_created(dir: &Path, c: &mut Cleaned) {
+    use std::os::unix::fs::PermissionsExt;
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !is_ours(&name) {
+            continue;
+        }
+        let Ok(meta) = e.metadata() else {
+            continue;
+        };
+        if !meta.is_file() || meta.permissions().mode() & 0o400 != 0 {
+            continue;
+        }
+        let port_file = name.ends_with(".connection") || name.ends_with(".data");
+        let dead_owner = port_file && ids_in(&name).any(|id| !alive(pid_of(id)));
+        if dead_owner || age(&meta) >= STALE_AGE {
+            match std::fs::remove_file(e.path()) {
+                Ok(()) => c.half_created += 1,
+                Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
+                Err(err) => c.left.push((e.path(), err.to_string())),
+            }
+        }
+    }
+}
+
+/// Remove the node entries of processes that are gone which iceoryx2 cannot clean: with
+/// `all` false, those without a monitor (iceoryx2 lists nodes by their monitors) or
+/// without a details file (iceoryx2 needs it to find the node's files) — a node killed
+/// while it was created or removed; with `all` true, every one still there after
+/// iceoryx2's own clean-up (a monitor iceoryx2 does not see as dead). Only entries
+/// whose process is gone (no one will finish them) and that hold fedaif files or none;
+/// the services they were registered in are removed once no node uses them
+/// ([`remove_orphan_services`]).
+fn remove_orphan_nodes(nodes: &Path, all: bool, c: &mut Cleaned) {
+    let Ok(entries) = std::fs::read_dir(nodes) else {
+        return;
+    };
+    let prefix = String::from_utf8_lossy(PREFIX).into_owned();
+    // Node ids: entry folders `<id>`, and monitors `fedaif_<id>.node_monitor*`.
+    let mut ids = std::collections::BTreeSet::new();
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let id = name
+            .strip_prefix(&prefix)
+            .and_then(|r| r.split('.').next())
+            .unwrap_or(&name)
+            .to_string();
+        if let Ok(n) = id.parse::<u128>() {
+            ids.insert((n, id));
+        }
+    }
+    for (id, name) in ids {
+        if alive(pid_of(id)) {
+            continue;
+        }
+        let dir = nodes.join(&name);
+        let monitor = nodes.join(format!("{prefix}{name}.node_monitor"));
+        if !all && monitor.exists() && dir.join(format!("{prefix}node.details")).exists() {
+            continue; // a dead node iceoryx2 cleans
+        }
+        let files: Vec<String> = std::fs::read_dir(&dir)
+            .map(|rd| {
+                rd.flatten()
+                    .map(|f| f.file_name().to_string_lossy().into_owned())
+                    .collect()
+            })
+            .unwrap_or_default();
+        if !files.iter().all(|f| is_ours(f)) {
+            continue; // another program's node (other prefix)
+        }
+        let mut removed = false;
+        match std::fs::remove_dir_all(&dir) {
+            Ok(()) => removed = true,
+            Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
+            Err(err) => c.left.push((dir, err.to_string())),
+        }
+        for suffix in ["node_monitor", "node_monitor_owner_lock", "node_monitor_context"] {
+            let f = nodes.join(format!("{prefix}{name}.{suffix}"));
+            match std::fs::remove_file(&f) {
+                Ok(()) => removed = true,
+                Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
+                Err(err) => c.left.push((f, err.to_string())),
+            }
+        }
+        c.orphan_nodes += usize::from(removed);
+    }
+}
+
+/// Remove fedaif services that no existing node uses, created more than [`STALE_AGE`] ago.
+fn remove_orphan_services(services: &Path, c: &mut Cleaned) {
+    let cfg = config();
+    let old_enough = |hash: &str| {
+        std::fs::metadata(services.join(format!("{}{hash}.service", String::from_utf8_lossy(PREFIX))))
+            .map(|m| age(&m) >= STALE_AGE)
+            .unwrap_or(false)
+    };
+    let mut orphans = Vec::new();
+    let listed = ipc::Service::list(&cfg, |s| {
+        if let Some(d) = &s.dynamic_details
+            && d.nodes.is_empty()
+            && old_enough(&s.static_details.service_hash().to_string())
+        {
+            use iceoryx2::service::messaging_pattern::MessagingPattern as P;
+            use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as S;
+            let pattern = match s.static_details.messaging_pattern() {
+                S::PublishSubscribe(_) => P::PublishSubscribe,
+                S::Event(_) => P::Event,
+                S::RequestResponse(_) => P::RequestResponse,
+                S::Blackboard(_) => P::Blackboard,
+                _ => return CallbackProgression::Continue,
+            };
+            orphans.push((*s.static_details.name(), pattern));
+        }
+        CallbackProgression::Continue
+    });
+    if listed.is_err() || orphans.is_empty() {
+        return;
+    }
+    let Ok(node) = NodeBuilder::new()
+        .name(&NodeName::new("fedaif-cleanup").expect("a valid node name"))
+        .config(&cfg)
+        .create::<ipc::Service>()
+    else {
+        return;
+    };
+    for (name, pattern) in orphans {
+        // SAFETY: the contract is that no process uses the service: no existing node is
+        // registered in it, and it was created longer ago than any creator takes to
+        // register its node.
+        match unsafe { node.force_remove_service(&name, pattern) } {
+            Ok(_) => c.orphan_services += 1,
+            Err(e) => c.left.push((PathBuf::from(name.as_str()), format!("{e:?}"))),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_carry_the_pid_in_bits_64_to_95() {
+        // A port id of pid 3036 as it appears in a connection file's name.
+        let id: u128 = (7u128 << 96) | (3036u128 << 64) | (123u128 << 32) | 11149;
+        let name = format!(
+            "fedaif_b9fc73e5c1f646968758453273c6c65cb372831b_{id}_{}.connection",
+            id + 1
+        );
+        let pids: Vec<u32> = ids_in(&name).map(pid_of).collect();
+        assert_eq!(pids, vec![3036, 3036]);
+        assert!(ids_in("fedaif_9204dd18_node.0_10_0.global_mgmt").next().is_none());
+    }
+
+    #[test]
+    fn only_write_only_files_of_fedaif_are_removed() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("fedaif-cleanup-unit-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        // pid 0 is never alive: the owner of this port id is gone.
+        let dead = 5u128 << 96;
+        let live = (u128::from(std::process::id()) << 64) | 1;
+        let files = [
+            (format!("fedaif_aa_{dead}_{live}.connection"), 0o200, true),
+            (format!("fedaif_aa_{live}_{live}.connection"), 0o200, false),
+            (format!("fedaif_aa_{dead}_{live}.connection.ok"), 0o600, false),
+            (format!("other_aa_{dead}_{live}.connection"), 0o200, false),
+        ];
+        for (name, mode, _) in &files {
+            let p = dir.join(name);
+            std::fs::write(&p, b"").unwrap();
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(*mode)).unwrap();
+        }
+        let mut c = Cleaned::default();
+        remove_half_created(&dir, &mut c);
+        for (name, _, removed) in &files {
+            assert_eq!(!dir.join(name).exists(), *removed, "{name}");
+        }
+        assert_eq!(c.half_created, 1);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
