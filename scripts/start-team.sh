@@ -14,6 +14,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 role=${1:-}
 shift || true
+usage() {
+  # The comment block at the top of this file, without its '#'.
+  awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"
+}
+case "$role" in
+  world|robot) ;;
+  *) usage; exit 2 ;;
+esac
 bin=target/release/fedaif
 [ -x "$bin" ] || cargo build --release --quiet
 common=(--run "${RUN:-byhand}" --robots "${ROBOTS:-3}" --episodes "${EPISODES:-1}" --seed "${SEED:-1}"
@@ -24,5 +32,4 @@ case "$role" in
     id=${1:?usage: scripts/start-team.sh robot ID}
     shift
     exec "$bin" robot --id "$id" "${common[@]}" "$@" ;;
-  *) sed -n '2,13p' "$0"; exit 2 ;;
 esac

@@ -6,9 +6,11 @@ Usage: python3 scripts/tap.py --run RUN [--count N] [--timeout S]
 Opens (never creates) the service `fedaif/<RUN>/blocks` under the fedaif iceoryx2
 configuration (file prefix `fedaif_`), as one subscriber of the spare ones the team leaves
 for taps, and prints one line per block received: kind name, sender, round, count and the
-entries, decoded by `decode_block` of scripts/decode_block.py (docs/wire-format.md). It
-exits after N blocks or S seconds, with status 0 if it decoded at least one block and 1
-otherwise (2 if the service cannot be opened). Needs `pip install iceoryx2==0.10.0`.
+entries, decoded by `decode_block` of scripts/decode_block.py (docs/wire-format.md,
+"Reading a live team"). It exits after N blocks, after S seconds, or as soon as the team
+has ended (the block service has no publisher left), with status 0 if it decoded at
+least one block and 1 otherwise (2 if the service cannot be opened). Needs
+`pip install iceoryx2==0.10.0`.
 """
 import argparse
 import ctypes
@@ -32,6 +34,7 @@ KINDS = {
     5: "resource-change",
     6: "snapshot",
     7: "resource-realized",
+    8: "request",
 }
 POLL = iox2.Duration.from_millis(5)  # between polls: a tap has no doorbell of its own
 NOW = iox2.Duration.from_millis(0)
@@ -61,6 +64,12 @@ def open_blocks(node, run):
     )
 
 
+def publishers(service):
+    """Publishers connected to the service now (the world's and every robot's)."""
+    n = service.dynamic_config.number_of_publishers
+    return n() if callable(n) else n
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", required=True, help="the team's run identifier")
@@ -87,17 +96,25 @@ def main():
                 return 2
             time.sleep(0.1)
     try:
-        # One of the spare subscribers the team leaves for taps (buffer: the service's 256).
+        # One of the spare subscribers the team leaves for taps (buffer: the service's 64
+        # samples per publisher).
         subscriber = service.subscriber_builder().create()
     except iox2.SubscriberCreateError as e:
         print(f"tap: no subscriber slot on fedaif/{args.run}/blocks: {e!r}", file=sys.stderr)
         return 2
 
     decoded = bad = 0
+    seen_publishers = False
     try:
         while time.monotonic() < deadline and not (args.count and decoded >= args.count):
             sample = subscriber.receive()
             if sample is None:
+                live = publishers(service)
+                if live > 0:
+                    seen_publishers = True
+                elif seen_publishers:  # not before the team's first publisher is up
+                    print("tap: the team has ended (no publisher left)", file=sys.stderr)
+                    break
                 node.wait(POLL)  # raises NodeWaitFailure on SIGINT/SIGTERM
                 continue
             buf = bytes(sample.payload().as_memory_view())

@@ -30,8 +30,10 @@ enum Command {
     /// A short demonstration of exact fusion and coordinated planning.
     Demo,
     /// Start a team: the world and N robot processes over iceoryx2 shared memory; run,
-    /// stop them all, and print the report. Teams of 1 to 64 robots (the services are
-    /// sized for the team plus 4 observers).
+    /// stop them all, and print the report with a summary. Teams of 1 to 64 robots
+    /// (tested on 2 cores; the services are sized for the team plus 4 observers, and a
+    /// team of 64 uses about 41 MB of shared memory). Ctrl-C prints the report of the
+    /// episodes completed and exits with status 130.
     Team(fedaif::runtime::launcher::LaunchArgs),
     /// Run the world server of a team (started by `fedaif team`, or by hand: see
     /// scripts/start-team.sh).
@@ -40,7 +42,8 @@ enum Command {
     Robot(fedaif::runtime::launcher::RobotArgs),
     /// Soak test: run a tolerant team under injected faults (lost, late, duplicated,
     /// reordered blocks) and robot crashes for a set time, then check that every robot's
-    /// belief is the centralized posterior after repair.
+    /// belief is the centralized posterior after repair; the last line is `soak PASS` or
+    /// `soak FAIL` with the checks that failed.
     Soak(fedaif::runtime::launcher::SoakArgs),
 }
 

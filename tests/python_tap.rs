@@ -1,8 +1,9 @@
 //! `scripts/tap.py` against a live team: the real `fedaif team` launcher with three robots,
 //! tapped over iceoryx2 from Python, every block decoded with `scripts/decode_block.py`.
-//! Skipped (and passing) when the iceoryx2 Python package is not installed
-//! (`pip install iceoryx2==0.10.0`). Every process the test starts is bounded by a deadline
-//! and stopped by the test.
+//! Needs the iceoryx2 Python package (`pip install iceoryx2==0.10.0`): without it the
+//! test fails saying so, unless `FEDAIF_SKIP_PYTHON_TAP=1` asks to skip it (`.ci/run` sets
+//! it, with a warning, when the package cannot be installed). Every process the test
+//! starts is bounded by a deadline and stopped by the test.
 
 mod common;
 use common::wait_with_deadline;
@@ -12,7 +13,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 /// Kind names the tap prints (`BlockKind::name` of `src/wire.rs`).
-const KINDS: [&str; 7] = [
+const KINDS: [&str; 8] = [
     "realized",
     "anticipated",
     "planned-visits",
@@ -20,6 +21,7 @@ const KINDS: [&str; 7] = [
     "resource-change",
     "snapshot",
     "resource-realized",
+    "request",
 ];
 
 /// Run `cmd` to completion within `limit`, returning its status and stdout (stderr is
@@ -120,8 +122,14 @@ fn the_python_tap_decodes_a_live_teams_blocks() {
         Err(_) => false,
     };
     if !has_iceoryx2 {
-        eprintln!("skipping: the iceoryx2 Python package is not installed");
-        return;
+        if std::env::var_os("FEDAIF_SKIP_PYTHON_TAP").is_some_and(|v| v == "1") {
+            eprintln!("SKIPPED: the iceoryx2 Python package is not installed (FEDAIF_SKIP_PYTHON_TAP=1)");
+            return;
+        }
+        panic!(
+            "the iceoryx2 Python package is not installed: run `pip install iceoryx2==0.10.0`, \
+             or set FEDAIF_SKIP_PYTHON_TAP=1 to skip this test"
+        );
     }
 
     let run = format!("pytap-{}", std::process::id());
@@ -162,4 +170,41 @@ fn the_python_tap_decodes_a_live_teams_blocks() {
     signal(launcher.id(), 15);
     let status = wait_with_deadline(&mut launcher, Duration::from_secs(15), "the launcher after SIGTERM");
     assert_eq!(status.code(), Some(130), "launcher: {status}");
+
+    // Every block kind has a name, and the tap ends with the team, not at its timeout.
+    let tap_py = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/tap.py")).unwrap();
+    for (code, kind) in KINDS.iter().enumerate() {
+        assert!(
+            tap_py.contains(&format!("{}: \"{kind}\"", code + 1)),
+            "tap.py does not name kind {kind}"
+        );
+    }
+    let run = format!("pytap-end-{}", std::process::id());
+    let launcher = Command::new(env!("CARGO_BIN_EXE_fedaif"))
+        .args(["team", "--robots", "3", "--episodes", "1000", "--run", &run])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("starting the team");
+    let mut team = Team(Some(launcher));
+    let mut tap = Command::new("python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/tap.py"))
+        .args(["--run", &run, "--timeout", "300"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("starting the tap");
+    let status = wait_with_deadline(&mut tap, Duration::from_secs(120), "scripts/tap.py until the team ends");
+    let mut err = String::new();
+    tap.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert!(status.success(), "tap.py failed ({status}): {err}");
+    assert!(
+        err.contains("the team has ended"),
+        "the tap did not see the team end: {err}"
+    );
+    let mut launcher = team.0.take().expect("the launcher");
+    let status = wait_with_deadline(&mut launcher, Duration::from_secs(60), "the team");
+    assert!(status.success(), "team: {status}");
 }

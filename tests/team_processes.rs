@@ -943,3 +943,17 @@ fn the_report_ends_with_a_summary_and_sigint_prints_what_completed() {
     assert!(out.contains(&format!("summary over {done} episode")), "{out}");
     assert!(pids_with(&format!("--run {run}")).is_empty(), "processes left running");
 }
+
+/// `scripts/start-team.sh` without a role prints its usage (the comment block, without
+/// the script's code) and exits 2, without building anything.
+#[test]
+fn start_team_usage_is_the_comment_block_only() {
+    let out = Command::new("bash")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/start-team.sh"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("scripts/start-team.sh world"), "{text}");
+    assert!(!text.contains("set -euo") && !text.contains('#'), "{text}");
+}
