@@ -48,7 +48,7 @@ def fedaif_config():
 
 
 def open_blocks(node, run):
-    """Open the team's block service as it is: Rust's `[u8]` slice with payload alignment 8.
+    """Open the team's block service as it is: Rust's `[u8]` slice (alignment 1).
 
     `Slice[ctypes.c_uint8]` is a dynamic payload with type name "u8", size 1 (a slice of
     `ctypes.c_char` or `c_byte` would be "c_char"/"i8" and fail with IncompatibleTypes);
@@ -59,7 +59,6 @@ def open_blocks(node, run):
     return (
         node.service_builder(name)
         .publish_subscribe(iox2.Slice[ctypes.c_uint8])
-        .payload_alignment(iox2.Alignment.new(8))
         .open()
     )
 

@@ -32,7 +32,7 @@ enum Command {
     /// Start a team: the world and N robot processes over iceoryx2 shared memory; run,
     /// stop them all, and print the report with a summary. Teams of 1 to 64 robots
     /// (tested on 2 cores; the services are sized for the team plus 4 observers, and a
-    /// team of 64 uses about 41 MB of shared memory). Ctrl-C prints the report of the
+    /// team of 64 uses about 40 MB of shared memory). Ctrl-C prints the report of the
     /// episodes completed and exits with status 130.
     Team(fedaif::runtime::launcher::LaunchArgs),
     /// Run the world server of a team (started by `fedaif team`, or by hand: see

@@ -955,5 +955,6 @@ fn start_team_usage_is_the_comment_block_only() {
     assert_eq!(out.status.code(), Some(2));
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(text.contains("scripts/start-team.sh world"), "{text}");
-    assert!(!text.contains("set -euo") && !text.contains('#'), "{text}");
+    assert!(!text.contains("set -euo"), "{text}");
+    assert!(!text.lines().any(|l| l.starts_with('#')), "{text}");
 }

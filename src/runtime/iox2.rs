@@ -1,8 +1,9 @@
 //! The iceoryx2 transport: shared-memory publish-subscribe between the world and robot
 //! processes on one host, with no broker or daemon.
 //!
-//! - **Services** (all `[u8]` slice payloads aligned to 8 bytes, so one service carries a
-//!   7-byte and an 18 kB block alike): `fedaif/<run>/control` (world → robots),
+//! - **Services** (all `[u8]` slice payloads, so one service carries a 7-byte and an
+//!   18 kB block alike; samples start 8-aligned): `fedaif/<run>/control/<i>` (world →
+//!   robot i),
 //!   `fedaif/<run>/actions` (robots → world), `fedaif/<run>/blocks` (robots → robots and
 //!   the world). The run identifier keeps two teams on one host apart.
 //! - **Zero copy**: a message is written once, in place, into a loaned sample, and read in
@@ -242,7 +243,9 @@ fn pubsub(
     let sname = format!("fedaif/{run}/{topic}");
     node.service_builder(&ServiceName::new(&sname).map_err(io("service name"))?)
         .publish_subscribe::<[u8]>()
-        .payload_alignment(Alignment::new(8).expect("8 is a power of two"))
+        // No payload alignment beyond u8's: iceoryx2 pads every element of a slice to the
+        // payload alignment (8 would reserve 8 bytes per byte). Samples start 8-aligned
+        // all the same (after iceoryx2's 8-aligned header), and readers never assume it.
         .max_publishers(publishers)
         .max_subscribers(subscribers)
         .max_nodes(nodes)
@@ -630,5 +633,38 @@ impl Transport for Iox2 {
             }
             self.check_signal()?;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_footprint_grows_as_the_square_of_the_team() {
+        let f = |team| {
+            Sizing {
+                team,
+                max_block: Some(10_272),
+                max_control: Some(14_000),
+            }
+            .footprint() as f64
+        };
+        // Doubling a large team about quadruples it (n + 5 subscribers per publisher).
+        let ratio = f(128) / f(64);
+        assert!((3.0..4.2).contains(&ratio), "{ratio}");
+        // Larger samples, more memory.
+        let small = Sizing {
+            max_block: Some(1_027),
+            ..Sizing::team(64)
+        };
+        assert!(
+            small.footprint()
+                < Sizing {
+                    max_block: Some(10_272),
+                    ..small
+                }
+                .footprint()
+        );
     }
 }

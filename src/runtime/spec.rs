@@ -222,15 +222,22 @@ impl<T: Testbed> TeamSpec<T> {
     }
 
     /// The largest block a party of this team publishes, in bytes: a block of each kind
-    /// holds at most its dimension's entries (a snapshot the whole natural parameter), a
-    /// repair request at most [`REQUEST_MAX`](super::robot::REQUEST_MAX) (robot, round)
-    /// pairs, and requests always travel in f64.
+    /// holds at most its dimension's entries (a snapshot the whole natural parameter),
+    /// except a plan (planned readings or visits, kinds 3 and 4), which holds at most
+    /// [`PlanLimits::max_entries`](crate::plan::PlanLimits) (receivers refuse a longer
+    /// one), and a repair request, at most [`REQUEST_MAX`](super::robot::REQUEST_MAX)
+    /// (robot, round) pairs; f64 values, the larger encoding.
     pub fn max_block_len(&self) -> usize {
         let s = T::schema(&self.settings.config);
+        let plans = if s.contexts > 0 || s.unknowns > 0 {
+            crate::plan::PlanLimits::default().max_entries
+        } else {
+            0
+        };
         let count = [s.param_dim, s.contexts, s.unknowns, s.resources]
             .into_iter()
             .map(|d| d as usize)
-            .chain([super::robot::REQUEST_MAX])
+            .chain([super::robot::REQUEST_MAX, plans])
             .max()
             .unwrap_or(0);
         crate::wire::block_len(count, Encoding::F64)
