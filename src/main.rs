@@ -51,6 +51,108 @@ enum Testbed {
     /// Foraging, binary or Dirichlet variant (paper, Sec. 8.2, Fig. 3): the arms NF-NP,
     /// CF-NP, CF-CP (= CF-CP-exact) and joint enumeration (CF-JP) paired over seeds.
     Foraging(ForagingArgs),
+    /// Field monitoring with Gaussian beliefs (paper, Sec. 8.3): NF-NP, CF-NP, NF-CP,
+    /// CF-CP, CI-CP, Voronoi and Lawnmower paired over seeds, on synthetic fields or the
+    /// Intel Berkeley lab temperatures.
+    Monitoring(MonitoringArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct MonitoringArgs {
+    /// The field: synthetic (a seeded draw from the model class per trial) or intel.
+    #[arg(long, value_enum, default_value_t = fedaif::testbed::monitoring::FieldKind::Synthetic)]
+    field: fedaif::testbed::monitoring::FieldKind,
+    /// Number of robots.
+    #[arg(long, default_value_t = 3, value_parser = fedaif::runtime::launcher::parse_unsigned::<usize>, allow_hyphen_values = true)]
+    robots: usize,
+    /// Number of paired trials (seeds).
+    #[arg(long, alias = "seeds", default_value_t = 100, value_parser = fedaif::runtime::launcher::parse_unsigned::<u64>, allow_hyphen_values = true)]
+    trials: u64,
+    /// Arms, comma-separated (default: the seven of the paper). Names: Voronoi,
+    /// Lawnmower, and FUSION-PLAN with FUSION in NF, CF, CI and PLAN in NP, CP.
+    #[arg(long, value_delimiter = ',')]
+    arms: Option<Vec<String>>,
+    /// Set feature values below this to 0 (sparse increments); 0 is dense.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    truncate: f64,
+    /// Master seed; every trial's streams derive from it.
+    #[arg(long, default_value_t = 1, value_parser = fedaif::runtime::launcher::parse_unsigned::<u64>, allow_hyphen_values = true)]
+    seed: u64,
+    /// Worker threads (default: all cores). The numbers do not depend on it.
+    #[arg(long, value_parser = fedaif::runtime::launcher::parse_unsigned::<usize>, allow_hyphen_values = true)]
+    threads: Option<usize>,
+    /// Write trials.csv, curve.csv, summary.json and episode.json into this directory.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// The paired monitoring experiment.
+fn monitoring(args: MonitoringArgs) -> anyhow::Result<()> {
+    use fedaif::experiment::monitoring as mon;
+    if args.trials == 0 {
+        bail!("--trials must be at least 1");
+    }
+    let cfg = fedaif::testbed::monitoring::Monitoring::configure(&TestbedArgs {
+        map: String::new(),
+        robots: args.robots,
+        prior_logodds: 0.0,
+        field: Some(args.field),
+        truncate: Some(args.truncate),
+    })?;
+    let names: Vec<String> = args
+        .arms
+        .unwrap_or_else(|| mon::MONITORING_ARMS.iter().map(|s| s.to_string()).collect());
+    let arms: Vec<mon::MonArm> = names
+        .iter()
+        .map(|n| mon::MonArm::parse(n.trim()))
+        .collect::<Result<_, _>>()
+        .map_err(anyhow::Error::msg)?;
+    if let Some(t) = args.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t.max(1))
+            .build_global()
+            .context("setting up the thread pool")?;
+    }
+    let scorer = mon::Scorer::new(&cfg);
+    let started = std::time::Instant::now();
+    let (results, maps) = mon::run_paired(&scorer, args.seed, args.trials, &arms, 0, !args.quiet);
+    let elapsed = started.elapsed();
+    let summaries: Vec<mon::MonSummary> = results.iter().map(|(a, t)| mon::summarize(a, t)).collect();
+    let pairs = mon::paired_against(&results, "CF-CP");
+    println!(
+        "{}, n = {}, {} paired trials, seed {}",
+        fedaif::testbed::monitoring::Monitoring::describe(&cfg),
+        cfg.robots,
+        args.trials,
+        args.seed
+    );
+    print!("{}", mon::table(&summaries, cfg.truncate > 0.0));
+    println!(
+        "\nfus.err: largest |eta_robot - eta_central| / max |eta_central| (robots' model); KL: mean KL(robot || central);"
+    );
+    println!("antic./real.: entries per message, kB of payload (2-byte index + value) in f32 / f64");
+    if !pairs.is_empty() {
+        println!("\npaired differences (arm − CF-CP):");
+        print!("{}", mon::comparisons(&pairs));
+    }
+    println!(
+        "\n{:.1} s wall clock on {} threads",
+        elapsed.as_secs_f64(),
+        rayon::current_num_threads()
+    );
+    if let Some(dir) = args.out {
+        let config = serde_json::json!({
+            "testbed": "monitoring", "config": cfg, "trials": args.trials,
+            "seed": args.seed, "arms": names,
+        });
+        mon::write_outputs(&dir, &config, &results, &summaries, &pairs, &maps, cfg.budget)
+            .with_context(|| format!("writing results to {}", dir.display()))?;
+        eprintln!("wrote {}/trials.csv, curve.csv, summary.json and episode.json", dir.display());
+    }
+    Ok(())
 }
 
 #[derive(clap::Args, Debug)]
@@ -98,6 +200,8 @@ fn foraging<T: fedaif::testbed::Testbed<Config = fedaif::testbed::foraging::Fora
         map: String::new(),
         robots: args.robots,
         prior_logodds: 0.0,
+        field: None,
+        truncate: None,
     })?;
     // Joint enumeration evaluates (sites + 1)^n assignments per round: a default arm up
     // to 10^4 of them (n <= 5), refused past MAX_JOINT_ASSIGNMENTS.
@@ -228,6 +332,8 @@ fn rocksample(args: RockSampleArgs) -> anyhow::Result<()> {
         map: args.map.clone(),
         robots: args.robots,
         prior_logodds: args.prior_logodds,
+        field: None,
+        truncate: None,
     })?;
     let (size, rocks) = (cfg.size, cfg.rocks);
     let names: Vec<String> = args
@@ -350,6 +456,9 @@ fn run() -> anyhow::Result<ExitCode> {
             Variant::Binary => foraging::<ForagingBinary>(args)?,
             Variant::Dirichlet => foraging::<ForagingDirichlet>(args)?,
         },
+        Command::Experiment {
+            testbed: Testbed::Monitoring(args),
+        } => monitoring(args)?,
         Command::Demo => fedaif::demo::run(&mut std::io::stdout())?,
         Command::Team(args) => return Ok(fedaif::runtime::launcher::team_main(&args)?),
         Command::World(args) => fedaif::runtime::launcher::world_main(&args)?,

@@ -595,6 +595,8 @@ fn every_testbed_as_processes_equals_its_in_process_run() {
                 map: "7x8".into(),
                 robots: 3,
                 prior_logodds: 0.0,
+                field: None,
+                truncate: None,
             })
             .unwrap();
             let arm = Arm::parse("CF-CP-exact", None).unwrap();

@@ -4,6 +4,7 @@
 //! environment seed, so comparisons are paired; trials run in parallel and the result
 //! does not depend on the thread count.
 
+pub mod monitoring;
 pub mod report;
 pub mod rocksample;
 pub mod stats;

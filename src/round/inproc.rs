@@ -218,11 +218,19 @@ impl<T: Testbed> Parties<T> for Team<'_, T> {
             debug_assert_eq!(refused, 0, "in-process increments are always valid");
         }
         let central = referee.world().central(&|_, _| true);
+        let mut last: Option<(usize, f64, f64)> = None;
         for &i in active {
             let eta = self.agents[i].member.eta();
             // The paper's direction: the robot's belief from the centralized posterior.
-            self.sums.kl += T::kl(self.cfg, eta, &central);
-            self.sums.kl_rev += T::kl(self.cfg, &central, eta);
+            // Robots that hold the same bits (every robot, under a fusion rule applied
+            // alike) share one evaluation: KL costs O(m³) for a Gaussian belief.
+            let (kl, kl_rev) = match last {
+                Some((j, kl, rev)) if self.agents[j].member.eta() == eta => (kl, rev),
+                _ => (T::kl(self.cfg, eta, &central), T::kl(self.cfg, &central, eta)),
+            };
+            last = Some((i, kl, kl_rev));
+            self.sums.kl += kl;
+            self.sums.kl_rev += kl_rev;
             self.sums.kl_count += 1;
             let err = eta.iter().zip(&central).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             self.m.fusion_error = self.m.fusion_error.max(err);

@@ -84,6 +84,12 @@ impl<T: Testbed> TeamSpec<T> {
                 "a team of {robots} robots: need 1 to {MAX_TEAM}"
             )));
         }
+        if matches!(settings.arm.as_str(), "Voronoi" | "Lawnmower") {
+            return Err(SpecError::ArmNotForTeam(
+                settings.arm.clone(),
+                "the Voronoi and Lawnmower baselines run in process only (fedaif experiment monitoring)",
+            ));
+        }
         let arm = Arm::parse(&settings.arm, None)?;
         if arm.oracle || arm.fusion.is_none() {
             return Err(SpecError::ArmNotForTeam(

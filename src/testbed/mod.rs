@@ -15,6 +15,7 @@
 //! line in [`TestbedName`] (and its dispatch in `runtime::launcher` and the command line).
 
 pub mod foraging;
+pub mod monitoring;
 pub mod rocksample;
 
 use crate::family::SparseVec;
@@ -269,6 +270,25 @@ pub struct TestbedArgs {
     /// misspecified prior is -1.5).
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub prior_logodds: f64,
+    /// Monitoring: the field (default synthetic).
+    #[arg(long, value_enum)]
+    pub field: Option<monitoring::FieldKind>,
+    /// Monitoring: set feature values below this to 0, so increments are sparse
+    /// (default 0: dense features).
+    #[arg(long, allow_hyphen_values = true)]
+    pub truncate: Option<f64>,
+}
+
+impl TestbedArgs {
+    /// Refuse the monitoring settings for a testbed that has none (`name`).
+    pub fn refuse_monitoring(&self, name: &str) -> Result<(), ConfigError> {
+        if self.field.is_some() || self.truncate.is_some() {
+            return Err(ConfigError(format!(
+                "--field and --truncate are monitoring's settings; {name} has none"
+            )));
+        }
+        Ok(())
+    }
 }
 
 /// Something to do with a testbed chosen at run time: [`TestbedName::visit`] calls
@@ -311,6 +331,8 @@ testbeds! {
     Foraging => foraging::ForagingBinary,
     /// Foraging, Dirichlet variant (Sec. 8.2).
     ForagingDirichlet => foraging::ForagingDirichlet,
+    /// Field monitoring with Gaussian beliefs (Sec. 8.3).
+    Monitoring => monitoring::Monitoring,
 }
 
 impl TestbedName {

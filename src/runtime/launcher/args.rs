@@ -21,7 +21,7 @@ pub enum EncodingName {
 /// What the world and every robot of a team must agree on (the launcher passes it on).
 #[derive(Debug, Clone, clap::Args)]
 pub struct TeamArgs {
-    /// The testbed: rocksample, foraging (binary variant) or foraging-dirichlet.
+    /// The testbed: rocksample, foraging (binary variant), foraging-dirichlet or monitoring.
     #[arg(long, default_value = "rocksample")]
     pub testbed: String,
     #[command(flatten)]

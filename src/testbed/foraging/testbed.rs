@@ -17,6 +17,7 @@ pub struct ForagingDirichlet;
 /// The configuration of `variant` from the command line: `--robots`, and for the binary
 /// variant `--prior-logodds`; `--map` is RockSample's and is not read.
 fn configure(variant: Variant, args: &TestbedArgs) -> Result<ForagingConfig, ConfigError> {
+    args.refuse_monitoring("foraging")?;
     if !(2..=super::MAX_ROBOTS).contains(&args.robots) {
         return Err(ConfigError(format!(
             "--robots {}: foraging needs 2 to {} robots",
@@ -309,6 +310,8 @@ mod tests {
             map: "7x8".into(),
             robots,
             prior_logodds: 0.0,
+            field: None,
+            truncate: None,
         }
     }
 

@@ -60,6 +60,7 @@ impl Testbed for RockSample {
     }
 
     fn configure(args: &TestbedArgs) -> Result<RsConfig, ConfigError> {
+        args.refuse_monitoring(Self::NAME)?;
         if args.robots == 0 || args.robots > crate::runtime::MAX_TEAM {
             return Err(ConfigError(format!(
                 "--robots {}: a team has 1 to {} robots",
