@@ -75,6 +75,10 @@ struct MonitoringArgs {
     /// Set feature values below this to 0 (sparse increments); 0 is dense.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     truncate: f64,
+    /// Start positions: spread (distinct seeded waypoints) or corner (every robot at
+    /// waypoint 0).
+    #[arg(long, value_enum, default_value_t = Start::Spread)]
+    start: Start,
     /// Master seed; every trial's streams derive from it.
     #[arg(long, default_value_t = 1, value_parser = fedaif::runtime::launcher::parse_unsigned::<u64>, allow_hyphen_values = true)]
     seed: u64,
@@ -89,19 +93,29 @@ struct MonitoringArgs {
     quiet: bool,
 }
 
+/// Where the monitoring robots start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Start {
+    /// Distinct waypoints drawn per trial.
+    Spread,
+    /// Every robot at waypoint 0.
+    Corner,
+}
+
 /// The paired monitoring experiment.
 fn monitoring(args: MonitoringArgs) -> anyhow::Result<()> {
     use fedaif::experiment::monitoring as mon;
     if args.trials == 0 {
         bail!("--trials must be at least 1");
     }
-    let cfg = fedaif::testbed::monitoring::Monitoring::configure(&TestbedArgs {
+    let mut cfg = fedaif::testbed::monitoring::Monitoring::configure(&TestbedArgs {
         map: String::new(),
         robots: args.robots,
         prior_logodds: 0.0,
         field: Some(args.field),
         truncate: Some(args.truncate),
     })?;
+    cfg.common_start = args.start == Start::Corner;
     let names: Vec<String> = args
         .arms
         .unwrap_or_else(|| mon::MONITORING_ARMS.iter().map(|s| s.to_string()).collect());
@@ -123,9 +137,10 @@ fn monitoring(args: MonitoringArgs) -> anyhow::Result<()> {
     let summaries: Vec<mon::MonSummary> = results.iter().map(|(a, t)| mon::summarize(a, t)).collect();
     let pairs = mon::paired_against(&results, "CF-CP");
     println!(
-        "{}, n = {}, {} paired trials, seed {}",
+        "{}, n = {}, start {:?}, {} paired trials, seed {}",
         fedaif::testbed::monitoring::Monitoring::describe(&cfg),
         cfg.robots,
+        args.start,
         args.trials,
         args.seed
     );

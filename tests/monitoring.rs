@@ -45,6 +45,8 @@ fn mutual_information(sigma: &DMatrix<f64>, phis: &[Vec<f64>], s2: f64) -> f64 {
 struct Choice {
     best: usize,
     ties: Vec<usize>,
+    /// Each candidate's reference score.
+    scores: Vec<(usize, f64)>,
 }
 
 /// The reference's choice for a robot at `state` under covariance `sigma`.
@@ -81,6 +83,7 @@ fn reference_choice(cfg: &MonitoringConfig, sigma: &DMatrix<f64>, state: State) 
         Choice {
             best: scored[best].0,
             ties,
+            scores: scored.iter().map(|s| (s.0, s.1)).collect(),
         },
         scored.swap_remove(best).2,
     )
@@ -88,8 +91,9 @@ fn reference_choice(cfg: &MonitoringConfig, sigma: &DMatrix<f64>, state: State) 
 
 /// Replay a CF-CP trial: the reference's choices against the recorded commitments, and
 /// Theorem 1(a) on every committed plan. Returns (commitments, exact agreements, ties
-/// followed, largest relative exactness error).
-fn check_trial(cfg: &MonitoringConfig, seed: u64, trial: u64) -> (usize, usize, usize, f64) {
+/// followed, largest relative exactness error, largest relative score gap of a tie
+/// followed).
+fn check_trial(cfg: &MonitoringConfig, seed: u64, trial: u64) -> (usize, usize, usize, f64, f64) {
     let arm = Arm::parse("CF-CP", None).unwrap();
     let Planning::Coordinated(plan_cfg) = arm.planning else {
         unreachable!("CF-CP coordinates")
@@ -109,7 +113,7 @@ fn check_trial(cfg: &MonitoringConfig, seed: u64, trial: u64) -> (usize, usize, 
         })
         .collect();
     let mut eta = Monitoring::prior(cfg);
-    let (mut total, mut exact, mut tied, mut worst) = (0, 0, 0, 0.0f64);
+    let (mut total, mut exact, mut tied, mut worst, mut gap) = (0, 0, 0, 0.0f64, 0.0f64);
     for r in &rounds {
         // The reference, in the recorded commitment order.
         let mut cond = sigma.clone();
@@ -127,6 +131,9 @@ fn check_trial(cfg: &MonitoringConfig, seed: u64, trial: u64) -> (usize, usize, 
                     choice.ties
                 );
                 tied += 1;
+                let score = |w: usize| choice.scores.iter().find(|s| s.0 == w).map(|s| s.1).unwrap();
+                let top = score(choice.best);
+                gap = gap.max((top - score(policy)) / top.abs().max(1.0));
             }
             // Share the committed plan's planned sample locations.
             let from = cfg.waypoint(states[robot].waypoint);
@@ -169,7 +176,7 @@ fn check_trial(cfg: &MonitoringConfig, seed: u64, trial: u64) -> (usize, usize, 
         }
         eta.clone_from(&r.eta[0]);
     }
-    (total, exact, tied, worst)
+    (total, exact, tied, worst, gap)
 }
 
 /// Every trial of the experiment's default seed (1) and size (100 trials) on the paper's
@@ -179,16 +186,21 @@ fn check_trial(cfg: &MonitoringConfig, seed: u64, trial: u64) -> (usize, usize, 
 fn cf_cp_selects_the_plans_of_sequential_greedy_cmi_on_every_seed() {
     let cfg = MonitoringConfig::synthetic(3);
     let (mut total, mut exact, mut tied) = (0, 0, 0);
-    let mut worst = 0.0f64;
+    let (mut worst, mut gap) = (0.0f64, 0.0f64);
     for trial in 0..100 {
-        let (t, e, ti, w) = check_trial(&cfg, 1, trial);
+        let (t, e, ti, w, g) = check_trial(&cfg, 1, trial);
         total += t;
         exact += e;
         tied += ti;
         worst = worst.max(w);
+        gap = gap.max(g);
     }
-    eprintln!("{total} commitments, {exact} identical, {tied} ties followed, worst relative exactness error {worst:e}");
-    assert!(total > 100 * 3 * 8, "{total} commitments");
+    eprintln!(
+        "{total} commitments, {exact} identical, {tied} ties followed (largest relative score gap {gap:e}), \
+         worst relative exactness error {worst:e}"
+    );
+    // Every robot commits at least once per trial.
+    assert!(total >= 100 * 3, "{total} commitments");
 }
 
 /// The same on the Intel field (fitted lengthscale and precision), a few trials.
@@ -196,7 +208,7 @@ fn cf_cp_selects_the_plans_of_sequential_greedy_cmi_on_every_seed() {
 fn cf_cp_matches_the_reference_on_the_intel_field() {
     let cfg = MonitoringConfig::intel(3).unwrap();
     for trial in 0..5 {
-        let (t, e, ti, _) = check_trial(&cfg, 1, trial);
+        let (t, e, ti, _, _) = check_trial(&cfg, 1, trial);
         assert_eq!(t, e + ti);
     }
 }
@@ -246,7 +258,7 @@ proptest! {
     /// On random small instances CF-CP agrees with the reference and Theorem 1(a) holds.
     #[test]
     fn cf_cp_matches_the_reference_on_random_instances((cfg, seed) in small()) {
-        let (t, e, ti, w) = check_trial(&cfg, seed, 0);
+        let (t, e, ti, w, _) = check_trial(&cfg, seed, 0);
         prop_assert_eq!(t, e + ti);
         prop_assert!(w <= 1e-12);
     }

@@ -39,7 +39,9 @@
 //!   (4.0 / 0.125), which no robot reaches.
 //! - **Starts**: distinct waypoints drawn per trial (a seeded shuffle of the 64
 //!   waypoints, environment stream), the same in every arm. Distinct, because a Voronoi
-//!   partition of robots at one point is degenerate.
+//!   partition of robots at one point is degenerate. The alternative, every robot at
+//!   the corner waypoint 0 (`common_start`, `--start corner` of the experiment), is
+//!   measured beside it: robots that start together and plan alone move together.
 //! - **Co-visits** (co-committed waypoints): the (round, waypoint) pairs that two or more
 //!   robots commit to in the same round ([`crate::testbed::RobotModel::touched`] marks
 //!   the committed waypoint; the generic co-sense count).
@@ -119,6 +121,8 @@ pub struct MonitoringConfig {
     pub truncate: f64,
     /// Maximum legs per robot (the horizon).
     pub max_legs: u32,
+    /// Every robot starts at waypoint 0 (the corner) instead of distinct seeded waypoints.
+    pub common_start: bool,
     /// Intel field: the motes, `(x, y, standardized temperature)` in the unit square
     /// (empty for the synthetic field).
     pub motes: Vec<[f64; 3]>,
@@ -141,6 +145,7 @@ impl MonitoringConfig {
             travel_cost: 1.0,
             truncate: 0.0,
             max_legs: 32,
+            common_start: false,
             motes: Vec::new(),
         };
         cfg.prior_precision = cfg.unit_variance_precision();
@@ -207,8 +212,12 @@ impl MonitoringConfig {
             / pts.len() as f64
     }
 
-    /// The start waypoints of trial `trial` under `seed`: the first n of a seeded shuffle.
+    /// The start waypoints of trial `trial` under `seed`: the first n of a seeded
+    /// shuffle, or waypoint 0 for every robot with [`Self::common_start`].
     pub fn starts(&self, seed: u64, trial: u64) -> Vec<usize> {
+        if self.common_start {
+            return vec![0; self.robots];
+        }
         let mut w: Vec<usize> = (0..self.waypoint_count()).collect();
         w.shuffle(&mut stream(seed, trial, ANY_ROBOT, 0, Purpose::Environment));
         w.truncate(self.robots);
