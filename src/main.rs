@@ -165,7 +165,10 @@ fn monitoring(args: MonitoringArgs) -> anyhow::Result<()> {
         });
         mon::write_outputs(&dir, &config, &results, &summaries, &pairs, &maps, cfg.budget)
             .with_context(|| format!("writing results to {}", dir.display()))?;
-        eprintln!("wrote {}/trials.csv, curve.csv, summary.json and episode.json", dir.display());
+        eprintln!(
+            "wrote {}/trials.csv, curve.csv, summary.json and episode.json",
+            dir.display()
+        );
     }
     Ok(())
 }

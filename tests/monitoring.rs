@@ -237,7 +237,15 @@ fn the_geometric_baselines_are_refused_for_a_team() {
 /// Small random instances (fewer features and waypoints, random lengthscale,
 /// truncation, budget and team size).
 fn small() -> impl Strategy<Value = (MonitoringConfig, u64)> {
-    (3usize..=6, 3usize..=5, 0.08f64..0.3, prop_oneof![Just(0.0), 0.005f64..0.2], 0.8f64..2.0, 1usize..=4, 0u64..1000)
+    (
+        3usize..=6,
+        3usize..=5,
+        0.08f64..0.3,
+        prop_oneof![Just(0.0), 0.005f64..0.2],
+        0.8f64..2.0,
+        1usize..=4,
+        0u64..1000,
+    )
         .prop_map(|(c, w, l, tr, b, n, seed)| {
             let mut cfg = MonitoringConfig::synthetic(n);
             cfg.centres = c;
@@ -276,7 +284,7 @@ proptest! {
                 for (i, t, a) in &r.actions {
                     world.step(*i, *t, *a);
                 }
-                let central = world.central_where(&|_, _| true);
+                let central = world.central_from_log(&|_, _| true);
                 let scale = central.iter().fold(1.0f64, |a, b| a.max(b.abs()));
                 for eta in &r.eta {
                     let e = eta.iter().zip(&central).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);

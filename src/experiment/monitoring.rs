@@ -48,7 +48,9 @@ impl MonArm {
             "Voronoi" => Ok(Self::Voronoi),
             "Lawnmower" => Ok(Self::Lawnmower),
             _ => match Arm::parse(name, None) {
-                Ok(a) if a.oracle || a.fusion.is_none() => Err(format!("arm {name}: monitoring has no Oracle or Local model")),
+                Ok(a) if a.oracle || a.fusion.is_none() => {
+                    Err(format!("arm {name}: monitoring has no Oracle or Local model"))
+                }
                 Ok(a) if a.joint => Err(format!("arm {name}: monitoring has no joint planner")),
                 Ok(a) => Ok(Self::Generic(a)),
                 Err(e) => Err(format!("{e}, or Voronoi, Lawnmower")),
@@ -191,7 +193,9 @@ impl<'a> Replay<'a> {
         let truth = world.truth_grid();
         let prior = Monitoring::prior(cfg);
         let curve = vec![(0.0, scorer.rmse(&truth, &prior))];
-        let paths = (0..cfg.robots).map(|i| vec![cfg.waypoint(world.waypoint_of(i))]).collect();
+        let paths = (0..cfg.robots)
+            .map(|i| vec![cfg.waypoint(world.waypoint_of(i))])
+            .collect();
         Self {
             scorer,
             world,
@@ -338,9 +342,7 @@ fn run_baseline(scorer: &Scorer, seed: u64, trial: u64, arm: &MonArm) -> (MonTri
     let family = Monitoring::family(cfg);
     let mut eta = Monitoring::prior(cfg);
     let mut replay = Replay::new(scorer, seed, trial);
-    let mut models: Vec<Explorer> = (0..n)
-        .map(|i| Monitoring::model(cfg, seed, trial, i, None))
-        .collect();
+    let mut models: Vec<Explorer> = (0..n).map(|i| Monitoring::model(cfg, seed, trial, i, None)).collect();
     let routes: Vec<Vec<usize>> = (0..n).map(|i| lawnmower_route(cfg, i)).collect();
     let mut step: Vec<usize> = (0..n)
         .map(|i| usize::from(routes[i][0] == replay.world.waypoint_of(i)))
@@ -584,7 +586,11 @@ pub fn table(summaries: &[MonSummary], sparse: bool) -> String {
         "real.",
         "kB f32/f64",
         "plan ms",
-        if sparse { "   KL dense  central RMSE" } else { "  central RMSE" }
+        if sparse {
+            "   KL dense  central RMSE"
+        } else {
+            "  central RMSE"
+        }
     );
     for a in summaries {
         let ant = message_sizes(a.anticipated_entries);
@@ -736,9 +742,19 @@ mod tests {
         for arm in [MonArm::Voronoi, MonArm::Lawnmower] {
             let (t, map) = run(&scorer, 3, 1, &arm);
             assert!(t.fusion_error < 1e-12, "{}: {}", arm.name(), t.fusion_error);
-            assert!(t.rmse < t.curve[0].1, "{}: {} from {}", arm.name(), t.rmse, t.curve[0].1);
+            assert!(
+                t.rmse < t.curve[0].1,
+                "{}: {} from {}",
+                arm.name(),
+                t.rmse,
+                t.curve[0].1
+            );
             let spent = t.curve.last().unwrap().0;
-            assert!(spent > cfg.budget - 0.5 && spent <= cfg.budget, "{}: {spent}", arm.name());
+            assert!(
+                spent > cfg.budget - 0.5 && spent <= cfg.budget,
+                "{}: {spent}",
+                arm.name()
+            );
             assert_eq!(map.paths.len(), 3);
             assert_eq!(map.samples.len(), map.samples.iter().filter(|s| s.0 < 3).count());
         }

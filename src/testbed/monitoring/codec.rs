@@ -158,7 +158,10 @@ impl Codec<MonitoringConfig> for Obs {
             .map(|k| {
                 let b = 8 + 24 * k;
                 Ok(Sample {
-                    x: [unit("sample x", f64_at(bytes, b))?, unit("sample y", f64_at(bytes, b + 8))?],
+                    x: [
+                        unit("sample x", f64_at(bytes, b))?,
+                        unit("sample y", f64_at(bytes, b + 8))?,
+                    ],
                     value: finite("sample value", f64_at(bytes, b + 16))?,
                 })
             })
@@ -229,7 +232,10 @@ mod tests {
         assert!(Obs::decode(&cfg, &b[..b.len() - 1]).is_err());
         let mut bad = b.clone();
         bad[8..16].copy_from_slice(&1.5f64.to_le_bytes());
-        assert!(matches!(Obs::decode(&cfg, &bad), Err(CodecError::OutOfRange { what: "sample x", .. })));
+        assert!(matches!(
+            Obs::decode(&cfg, &bad),
+            Err(CodecError::OutOfRange { what: "sample x", .. })
+        ));
         let mut bad = b.clone();
         bad[24..32].copy_from_slice(&f64::NAN.to_le_bytes());
         assert!(matches!(Obs::decode(&cfg, &bad), Err(CodecError::NonFinite { .. })));

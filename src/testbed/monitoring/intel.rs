@@ -86,7 +86,11 @@ pub fn parse_locations(file: &str, text: &str) -> Result<Vec<(u32, f64, f64)>, I
         }
         let f: Vec<&str> = l.split(' ').collect();
         if f.len() != 3 {
-            return Err(line_err(file, line, format!("{} fields, expected 3 (moteid x y)", f.len())));
+            return Err(line_err(
+                file,
+                line,
+                format!("{} fields, expected 3 (moteid x y)", f.len()),
+            ));
         }
         let id = mote_id(file, line, f[0])?;
         if out.iter().any(|m: &(u32, f64, f64)| m.0 == id) {
@@ -124,11 +128,21 @@ pub fn parse_window(file: &str, text: &str, locations: &[(u32, f64, f64)]) -> Re
         };
         let t = number(file, line, "temperature", f[3])?;
         if !(0.0..=50.0).contains(&t) {
-            return Err(line_err(file, line, format!("temperature {t} °C is outside 0..=50 (a bad reading)")));
+            return Err(line_err(
+                file,
+                line,
+                format!("temperature {t} °C is outside 0..=50 (a bad reading)"),
+            ));
         }
         match f[4].trim().parse::<u32>() {
             Ok(c) if c > 0 => {}
-            _ => return Err(line_err(file, line, format!("count {:?} is not a positive integer", f[4]))),
+            _ => {
+                return Err(line_err(
+                    file,
+                    line,
+                    format!("count {:?} is not a positive integer", f[4]),
+                ));
+            }
         }
         if out.iter().any(|m| m.id == id) {
             return Err(line_err(file, line, format!("mote {id} listed twice")));

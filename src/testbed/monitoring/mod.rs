@@ -177,14 +177,22 @@ impl MonitoringConfig {
     /// The position of waypoint `w`.
     pub fn waypoint(&self, w: usize) -> [f64; 2] {
         let s = self.waypoints as f64;
-        [((w % self.waypoints) as f64 + 0.5) / s, ((w / self.waypoints) as f64 + 0.5) / s]
+        [
+            ((w % self.waypoints) as f64 + 0.5) / s,
+            ((w / self.waypoints) as f64 + 0.5) / s,
+        ]
     }
 
     /// The held-out grid points, row by row.
     pub fn test_points(&self) -> Vec<[f64; 2]> {
         let s = self.test_grid as f64;
         (0..self.test_grid * self.test_grid)
-            .map(|k| [((k % self.test_grid) as f64 + 0.5) / s, ((k / self.test_grid) as f64 + 0.5) / s])
+            .map(|k| {
+                [
+                    ((k % self.test_grid) as f64 + 0.5) / s,
+                    ((k / self.test_grid) as f64 + 0.5) / s,
+                ]
+            })
             .collect()
     }
 
@@ -257,7 +265,10 @@ impl MonitoringConfig {
             return bad(format!("sample spacing {} is outside [0.1, 10]", self.spacing));
         }
         if !(self.travel_cost.is_finite() && self.travel_cost >= 0.0) {
-            return bad(format!("travel cost {} is not a finite nonnegative number", self.travel_cost));
+            return bad(format!(
+                "travel cost {} is not a finite nonnegative number",
+                self.travel_cost
+            ));
         }
         if !(0.0..1.0).contains(&self.truncate) {
             return bad(format!("feature truncation {} is outside [0, 1)", self.truncate));
@@ -349,7 +360,10 @@ mod tests {
     fn the_paper_instance_and_its_prior_scale() {
         let c = MonitoringConfig::synthetic(3);
         c.validate().unwrap();
-        assert_eq!((c.features(), c.waypoint_count(), c.test_points().len()), (144, 64, 1600));
+        assert_eq!(
+            (c.features(), c.waypoint_count(), c.test_points().len()),
+            (144, 64, 1600)
+        );
         assert_eq!(c.waypoint(0), [1.0 / 16.0, 1.0 / 16.0]);
         assert_eq!(c.waypoint(9), [3.0 / 16.0, 3.0 / 16.0]);
         // ‖φ‖² integrates to about m π ℓ² in the interior (less near the edges).

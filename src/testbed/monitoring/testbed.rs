@@ -188,14 +188,12 @@ mod tests {
                 let mut worst: f64 = 0.0;
                 let mut world = World::new(&cfg, 5, trial);
                 let mut rounds = Vec::new();
-                crate::round::run_trial_traced::<Monitoring>(&cfg, 5, trial, &arm, &mut |r| {
-                    rounds.push(r.clone())
-                });
+                crate::round::run_trial_traced::<Monitoring>(&cfg, 5, trial, &arm, &mut |r| rounds.push(r.clone()));
                 for r in &rounds {
                     for (i, t, a) in &r.actions {
                         World::step(&mut world, *i, *t, *a);
                     }
-                    let central = world.central_where(&|_, _| true);
+                    let central = world.central_from_log(&|_, _| true);
                     let scale = central.iter().fold(1.0f64, |a, b| a.max(b.abs()));
                     for eta in &r.eta {
                         let e = eta.iter().zip(&central).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);

@@ -47,6 +47,10 @@ pub struct World {
     at: Vec<usize>,
     travelled: Vec<f64>,
     log: Vec<LoggedSample>,
+    /// The prior plus the increments of every logged sample, one leg at a time.
+    central_all: Vec<f64>,
+    /// The truth and the robots' features on the held-out grid, computed once.
+    grid: std::sync::OnceLock<(Vec<f64>, DMatrix<f64>)>,
 }
 
 impl World {
@@ -64,14 +68,17 @@ impl World {
                 Field::Spline(ThinPlateSpline::fit(&cfg.motes).expect("a validated Intel field has a spline"))
             }
         };
+        let family = Gaussian::new(cfg.features(), cfg.noise_sd).expect("a validated configuration");
         Self {
             at: cfg.starts(seed, trial),
             travelled: vec![0.0; cfg.robots],
+            central_all: family.prior_isotropic(cfg.prior_precision),
             cfg: cfg.clone(),
             seed,
             trial,
             field,
             log: Vec::new(),
+            grid: std::sync::OnceLock::new(),
         }
     }
 
@@ -95,7 +102,14 @@ impl World {
 
     /// The true field on the held-out grid.
     pub fn truth_grid(&self) -> Vec<f64> {
-        self.cfg.test_points().into_iter().map(|x| self.truth(x)).collect()
+        self.grid().0.clone()
+    }
+
+    fn grid(&self) -> &(Vec<f64>, DMatrix<f64>) {
+        self.grid.get_or_init(|| {
+            let truth = self.cfg.test_points().into_iter().map(|x| self.truth(x)).collect();
+            (truth, test_features(&self.cfg, false))
+        })
     }
 
     /// Robot `robot`'s waypoint.
@@ -149,13 +163,29 @@ impl World {
         self.travelled[robot] += len;
         self.log
             .extend(samples.iter().map(|&sample| LoggedSample { robot, t, sample }));
+        let data: Vec<(Vec<f64>, f64)> = samples.iter().map(|s| (self.cfg.features_at(s.x), s.value)).collect();
+        let refs: Vec<(&[f64], f64)> = data.iter().map(|(p, y)| (p.as_slice(), *y)).collect();
+        if !refs.is_empty() {
+            let family = Gaussian::new(self.cfg.features(), self.cfg.noise_sd).expect("a validated configuration");
+            family.increment(&refs).add_to(&mut self.central_all, 1.0);
+        }
         Obs { samples }
     }
 
     /// The centralized posterior over the logged samples `keep` accepts (given the robot
     /// and the round), with the robots' features: the prior plus
-    /// `(Σ φ y, Σ φ φᵀ)/σ²`, summed from the log directly.
+    /// `(Σ φ y, Σ φ φᵀ)/σ²`, summed from the log directly (when `keep` accepts every
+    /// sample, the running sum the world keeps leg by leg as it logs them).
     pub fn central_where(&self, keep: &dyn Fn(usize, u32) -> bool) -> Vec<f64> {
+        if self.log.iter().all(|o| keep(o.robot, o.t)) {
+            return self.central_all.clone();
+        }
+        self.posterior_from_log(keep, false)
+    }
+
+    /// [`Self::central_where`] summed in one pass over the log, never the running sum
+    /// (for tests that check the running sum and the fusion against it).
+    pub fn central_from_log(&self, keep: &dyn Fn(usize, u32) -> bool) -> Vec<f64> {
         self.posterior_from_log(keep, false)
     }
 
@@ -190,7 +220,8 @@ impl World {
     /// RMSE on the held-out grid of the posterior mean of `eta` (robots' features), or
     /// `NaN` if `eta` is not proper.
     pub fn rmse(&self, eta: &[f64]) -> f64 {
-        rmse_of(&self.cfg, &test_features(&self.cfg, false), &self.truth_grid(), eta)
+        let (truth, features) = self.grid();
+        rmse_of(&self.cfg, features, truth, eta)
     }
 }
 
@@ -254,7 +285,13 @@ mod tests {
         let mut k = 0;
         let mut w2 = World::new(&cfg, 4, 0);
         for t in 0..400 {
-            let o = w2.step(1, t, Action { waypoint: w2.waypoint_of(1) ^ 4 });
+            let o = w2.step(
+                1,
+                t,
+                Action {
+                    waypoint: w2.waypoint_of(1) ^ 4,
+                },
+            );
             for s in &o.samples {
                 sq += (s.value - w2.truth(s.x)).powi(2);
                 k += 1;
@@ -267,6 +304,27 @@ mod tests {
         w.travelled[0] = cfg.budget - 0.01;
         assert!(w.step(0, 1, Action { waypoint: start }).samples.is_empty());
         assert!(!w.can_move(0));
+    }
+
+    #[test]
+    fn the_running_central_sum_is_the_sum_over_the_log() {
+        let cfg = MonitoringConfig::synthetic(3);
+        let mut w = World::new(&cfg, 9, 1);
+        for t in 0..6 {
+            for i in 0..3 {
+                let to = (w.waypoint_of(i) + 19 + 7 * i) % 64;
+                w.step(i, t, Action { waypoint: to });
+            }
+        }
+        assert!(w.log().len() > 20);
+        let (a, b) = (w.central_where(&|_, _| true), w.central_from_log(&|_, _| true));
+        let scale = b.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+        let err = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        assert!(err <= 1e-13 * scale, "{err}");
+        // A subset is summed from the log.
+        let keep = |r: usize, t: u32| r != 1 || t < 3;
+        assert_eq!(w.central_where(&keep), w.central_from_log(&keep));
+        assert_ne!(w.central_where(&keep), a);
     }
 
     #[test]
