@@ -75,6 +75,13 @@ struct MonitoringArgs {
     /// Set feature values below this to 0 (sparse increments); 0 is dense.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     truncate: f64,
+    /// Travel-cost weight c of a waypoint's score, gain − c · length (nats per unit).
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
+    travel_cost: f64,
+    /// A robot may stay (score 0), so it stops exploring when no leg's gain exceeds its
+    /// travel cost.
+    #[arg(long)]
+    may_stop: bool,
     /// Start positions: spread (distinct seeded waypoints) or corner (every robot at
     /// waypoint 0).
     #[arg(long, value_enum, default_value_t = Start::Spread)]
@@ -116,6 +123,9 @@ fn monitoring(args: MonitoringArgs) -> anyhow::Result<()> {
         truncate: Some(args.truncate),
     })?;
     cfg.common_start = args.start == Start::Corner;
+    cfg.travel_cost = args.travel_cost;
+    cfg.may_stop = args.may_stop;
+    fedaif::testbed::monitoring::Monitoring::validate(&cfg)?;
     let names: Vec<String> = args
         .arms
         .unwrap_or_else(|| mon::MONITORING_ARMS.iter().map(|s| s.to_string()).collect());
@@ -137,10 +147,12 @@ fn monitoring(args: MonitoringArgs) -> anyhow::Result<()> {
     let summaries: Vec<mon::MonSummary> = results.iter().map(|(a, t)| mon::summarize(a, t)).collect();
     let pairs = mon::paired_against(&results, "CF-CP");
     println!(
-        "{}, n = {}, start {:?}, {} paired trials, seed {}",
+        "{}, n = {}, start {:?}, travel cost {}, may stop {}, {} paired trials, seed {}",
         fedaif::testbed::monitoring::Monitoring::describe(&cfg),
         cfg.robots,
         args.start,
+        cfg.travel_cost,
+        cfg.may_stop,
         args.trials,
         args.seed
     );

@@ -130,6 +130,13 @@ pub struct MonTrial {
     pub dense_kl: f64,
     /// RMSE of the dense centralized posterior of all samples taken (the reference map).
     pub central_rmse: f64,
+    /// Exact fusion of the same increments sent in the f32 encoding: largest relative
+    /// parameter error against the centralized posterior over the rounds.
+    pub f32_error: f64,
+    /// Its final `KL(q_f32 ‖ q_central)`.
+    pub f32_kl: f64,
+    /// Its final RMSE minus the centralized posterior's.
+    pub f32_rmse_change: f64,
     /// Mean entries per anticipated message (0 when none are sent).
     pub anticipated_entries: f64,
     /// Mean entries per realized evidence block.
@@ -184,6 +191,10 @@ struct Replay<'a> {
     fusion_error: f64,
     paths: Vec<Vec<[f64; 2]>>,
     last_eta: Vec<f64>,
+    /// The exact fusion of the same legs' increments with values rounded to f32 as the
+    /// f32 wire encoding sends them.
+    eta_f32: Vec<f64>,
+    f32_error: f64,
 }
 
 impl<'a> Replay<'a> {
@@ -203,7 +214,9 @@ impl<'a> Replay<'a> {
             curve,
             fusion_error: 0.0,
             paths,
+            eta_f32: prior.clone(),
             last_eta: prior,
+            f32_error: 0.0,
         }
     }
 
@@ -213,6 +226,14 @@ impl<'a> Replay<'a> {
         if self.world.waypoint_of(robot) != before {
             self.paths[robot].push(self.scorer.cfg.waypoint(w));
         }
+        if !obs.samples.is_empty() {
+            let cfg = &self.scorer.cfg;
+            let data: Vec<(Vec<f64>, f64)> = obs.samples.iter().map(|s| (cfg.features_at(s.x), s.value)).collect();
+            let refs: Vec<(&[f64], f64)> = data.iter().map(|(p, y)| (p.as_slice(), *y)).collect();
+            for (k, v) in Monitoring::family(cfg).increment(&refs).iter() {
+                self.eta_f32[k] += Encoding::F32.round_trip(v);
+            }
+        }
         obs
     }
 
@@ -220,10 +241,11 @@ impl<'a> Replay<'a> {
     fn end_round(&mut self, etas: &[&[f64]]) {
         let central = self.world.central_where(&|_, _| true);
         let scale = central.iter().fold(1.0f64, |a, b| a.max(b.abs()));
+        let rel = |eta: &[f64]| eta.iter().zip(&central).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max) / scale;
         for eta in etas {
-            let e = eta.iter().zip(&central).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-            self.fusion_error = self.fusion_error.max(e / scale);
+            self.fusion_error = self.fusion_error.max(rel(eta));
         }
+        self.f32_error = self.f32_error.max(rel(&self.eta_f32));
         let cfg = &self.scorer.cfg;
         let spent = (0..cfg.robots).map(|i| self.world.travelled(i)).sum::<f64>() / cfg.robots as f64;
         // Every robot fuses the same messages alike, so they hold the same bits; score
@@ -263,8 +285,13 @@ impl<'a> Replay<'a> {
                 .map(|o| (o.robot, o.sample.x[0], o.sample.x[1], o.sample.value))
                 .collect(),
         };
+        let central = self.world.central_where(&|_, _| true);
+        let family = Monitoring::family(cfg);
         let t = MonTrial {
             trial,
+            f32_error: self.f32_error,
+            f32_kl: family.kl(&self.eta_f32, &central),
+            f32_rmse_change: self.scorer.rmse(&self.truth, &self.eta_f32) - self.scorer.rmse(&self.truth, &central),
             rmse: self.curve.last().map_or(f64::NAN, |c| c.1),
             rounds: (self.curve.len() - 1) as f64,
             fusion_error: self.fusion_error,
@@ -497,6 +524,12 @@ pub struct MonSummary {
     pub dense_kl: MeanCi,
     /// RMSE of the dense centralized posterior of the arm's samples.
     pub central_rmse: MeanCi,
+    /// Largest relative parameter error of exact fusion in the f32 encoding.
+    pub f32_error_max: f64,
+    /// Final KL of exact fusion in the f32 encoding to the centralized posterior.
+    pub f32_kl: MeanCi,
+    /// Final RMSE change of exact fusion in the f32 encoding.
+    pub f32_rmse_change: MeanCi,
     /// Entries per anticipated message.
     pub anticipated_entries: f64,
     /// Entries per realized evidence block.
@@ -518,6 +551,9 @@ pub fn summarize(arm: &str, t: &[MonTrial]) -> MonSummary {
         kl: mean_ci(&col(|x| x.kl)),
         dense_kl: mean_ci(&col(|x| x.dense_kl)),
         central_rmse: mean_ci(&col(|x| x.central_rmse)),
+        f32_error_max: t.iter().map(|x| x.f32_error).fold(0.0, f64::max),
+        f32_kl: mean_ci(&col(|x| x.f32_kl)),
+        f32_rmse_change: mean_ci(&col(|x| x.f32_rmse_change)),
         anticipated_entries: mean(|x| x.anticipated_entries),
         realized_entries: mean(|x| x.realized_entries),
         plan_us: mean_ci(&col(|x| x.plan_us)),
@@ -620,6 +656,17 @@ pub fn table(summaries: &[MonSummary], sparse: bool) -> String {
         }
         s.push('\n');
     }
+    let _ = writeln!(
+        s,
+        "\nexact fusion of each arm's increments in the f32 encoding, against the centralized posterior:"
+    );
+    for a in summaries {
+        let _ = writeln!(
+            s,
+            "  {:<10} largest relative error {:.1e}, final KL {:.2e} nats, final RMSE change {:+.1e}",
+            a.arm, a.f32_error_max, a.f32_kl.mean, a.f32_rmse_change.mean
+        );
+    }
     s
 }
 
@@ -659,6 +706,9 @@ pub fn write_outputs(
         "kl",
         "dense_kl",
         "central_rmse",
+        "f32_error",
+        "f32_kl",
+        "f32_rmse_change",
         "anticipated_entries",
         "realized_entries",
         "plan_us",
@@ -675,6 +725,9 @@ pub fn write_outputs(
                 t.kl.to_string(),
                 t.dense_kl.to_string(),
                 t.central_rmse.to_string(),
+                t.f32_error.to_string(),
+                t.f32_kl.to_string(),
+                t.f32_rmse_change.to_string(),
                 t.anticipated_entries.to_string(),
                 t.realized_entries.to_string(),
                 t.plan_us.to_string(),

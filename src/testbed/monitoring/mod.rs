@@ -27,7 +27,9 @@
 //!   feature model with σ = 0.1 (grid search; [`intel::fit`]).
 //! - **Waypoints**: the 8×8 grid `((i + ½)/8, (j + ½)/8)`, waypoint `8 j + i`. A robot
 //!   may not stay (staying costs nothing but samples nothing); it may go to any other
-//!   waypoint its remaining budget reaches.
+//!   waypoint its remaining budget reaches. The alternative (`may_stop`, `--may-stop` of
+//!   the experiment) adds staying as a candidate of score 0, so a robot stops exploring
+//!   once no leg's gain exceeds its travel cost; it is measured beside the default.
 //! - **Samples**: at every multiple of the spacing (0.15) of the robot's cumulative
 //!   travel, so the phase carries over from leg to leg; a leg shorter than the distance
 //!   to the next multiple takes no sample. The world and the robot place them with the
@@ -123,6 +125,9 @@ pub struct MonitoringConfig {
     pub max_legs: u32,
     /// Every robot starts at waypoint 0 (the corner) instead of distinct seeded waypoints.
     pub common_start: bool,
+    /// A robot may stay at its waypoint (score 0: no travel, no samples), so it stops
+    /// exploring when no leg's gain exceeds its travel cost.
+    pub may_stop: bool,
     /// Intel field: the motes, `(x, y, standardized temperature)` in the unit square
     /// (empty for the synthetic field).
     pub motes: Vec<[f64; 3]>,
@@ -146,6 +151,7 @@ impl MonitoringConfig {
             truncate: 0.0,
             max_legs: 32,
             common_start: false,
+            may_stop: false,
             motes: Vec::new(),
         };
         cfg.prior_precision = cfg.unit_variance_precision();

@@ -55,12 +55,16 @@ impl Explorer {
         Candidate::new(w, -self.cfg.travel_cost * len, GaussianPlan::new(features))
     }
 
-    /// Every reachable waypoint's candidate, in waypoint order; if none is reachable, the
-    /// robot's own waypoint (no leg, no samples, value 0).
+    /// Every reachable waypoint's candidate, in waypoint order, then staying when the
+    /// configuration allows it; if none is reachable, the robot's own waypoint (no leg,
+    /// no samples, value 0).
     pub fn all_candidates(&self) -> Vec<Candidate<GaussianPlan>> {
-        let out: Vec<_> = reachable(&self.cfg, self.state.waypoint, self.left())
+        let mut out: Vec<_> = reachable(&self.cfg, self.state.waypoint, self.left())
             .map(|w| self.candidate(w))
             .collect();
+        if self.cfg.may_stop && !out.is_empty() {
+            out.push(Candidate::new(self.state.waypoint, 0.0, GaussianPlan::default()));
+        }
         if out.is_empty() {
             vec![Candidate::new(self.state.waypoint, 0.0, GaussianPlan::default())]
         } else {
