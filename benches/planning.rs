@@ -153,5 +153,52 @@ fn monitoring(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, rocksample, foraging, monitoring);
+/// The monitoring testbed's own robot models (`src/testbed/monitoring/`): trial 0's
+/// starts, every reachable waypoint a candidate, after 30 random samples.
+fn monitoring_testbed(c: &mut Criterion) {
+    use fedaif::testbed::monitoring::codec::State;
+    use fedaif::testbed::monitoring::{Explorer, MonitoringConfig};
+    use fedaif::testbed::{RobotModel, Testbed};
+    let mc = MonitoringConfig::synthetic(3);
+    let fam = fedaif::testbed::monitoring::Monitoring::family(&mc);
+    let mut eta = fedaif::testbed::monitoring::Monitoring::prior(&mc);
+    let mut rng = stream(1, 0, ANY_ROBOT, 0, Purpose::Instance);
+    let rows: Vec<(Vec<f64>, f64)> = (0..30)
+        .map(|_| {
+            (
+                mc.features_at([rng.random(), rng.random()]),
+                rng.random_range(-1.0..1.0),
+            )
+        })
+        .collect();
+    let refs: Vec<(&[f64], f64)> = rows.iter().map(|(p, y)| (p.as_slice(), *y)).collect();
+    fam.increment(&refs).add_to(&mut eta, 1.0);
+    let robots: Vec<Explorer> = mc
+        .starts(1, 0)
+        .into_iter()
+        .map(|w| {
+            Explorer::new(
+                &mc,
+                State {
+                    waypoint: w,
+                    travelled: 0.0,
+                },
+            )
+        })
+        .collect();
+    let rollouts: Vec<_> = robots
+        .iter()
+        .map(|r| move |e: &[f64], rho: &[f64]| r.candidates(0, e, rho))
+        .collect();
+    let models: Vec<&dyn Rollouts<GaussianPlan>> = rollouts.iter().map(|r| r as &dyn Rollouts<_>).collect();
+    let pc = cfg(EpistemicMode::Exact, true);
+    let mut g = c.benchmark_group("plan_round/monitoring_testbed_m144_n3");
+    g.sample_size(10);
+    g.bench_function("cp", |b| {
+        b.iter(|| sequential_commitment(&fam, black_box(&eta), &[], &models, &[0, 1, 2], 0, &pc))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, rocksample, foraging, monitoring, monitoring_testbed);
 criterion_main!(benches);
