@@ -16,7 +16,7 @@
 //!   12×12 grid `((i + ½)/12, (j + ½)/12)`, feature `k = 12 j + i`; ℓ = 0.12 (synthetic).
 //! - **Synthetic prior and truth**: `w ~ N(0, λ₀⁻¹ I)` with λ₀ chosen so that the prior
 //!   variance of `f`, averaged over the 40×40 test grid, is 1
-//!   (`λ₀ = mean_x ‖φ(x)‖²`, about 6.3 for the dense features): a field of unit
+//!   (`λ₀ = mean_x ‖φ(x)‖²`, 5.70 for the dense features): a field of unit
 //!   variance, like the standardized Intel temperatures. The true weights are a draw
 //!   from the same prior (the environment stream of the trial), with the dense features.
 //! - **Intel field** ([`intel`]): the 52 mote means of the ten-minute window, positions
