@@ -261,7 +261,7 @@ fn small() -> impl Strategy<Value = (MonitoringConfig, u64)> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(24))]
+    #![proptest_config(ProptestConfig { cases: 24, failure_persistence: None, ..ProptestConfig::default() })]
 
     /// On random small instances CF-CP agrees with the reference and Theorem 1(a) holds.
     #[test]
