@@ -65,6 +65,8 @@ fn rows_of<T: Testbed<Config = ForagingConfig>>(
         map: String::new(),
         robots,
         prior_logodds: 0.0,
+        field: None,
+        truncate: None,
     })?;
     let arms: Vec<Arm> = SWEEP_ARMS
         .iter()

@@ -5,6 +5,7 @@
 //! does not depend on the thread count.
 
 pub mod foraging;
+pub mod monitoring;
 pub mod report;
 pub mod rocksample;
 pub mod stats;
