@@ -192,6 +192,7 @@ fn monitoring(args: MonitoringArgs) -> anyhow::Result<()> {
     if args.trials == 0 {
         bail!("--trials must be at least 1");
     }
+    prepare_out(args.out.as_deref())?;
     let mut cfg = fedaif::testbed::monitoring::Monitoring::configure(&TestbedArgs {
         map: String::new(),
         robots: args.robots,
@@ -252,8 +253,9 @@ fn monitoring(args: MonitoringArgs) -> anyhow::Result<()> {
             "testbed": "monitoring", "config": cfg, "trials": args.trials,
             "seed": args.seed, "arms": names,
         });
-        mon::write_outputs(&dir, &config, &results, &summaries, &pairs, &maps, cfg.budget)
-            .with_context(|| format!("writing results to {}", dir.display()))?;
+        save_results(&dir, |d| {
+            mon::write_outputs(d, &config, &results, &summaries, &pairs, &maps, cfg.budget)
+        })?;
         eprintln!(
             "wrote {}/trials.csv, curve.csv, summary.json and episode.json",
             dir.display()
@@ -303,6 +305,7 @@ fn foraging<T: fedaif::testbed::Testbed<Config = fedaif::testbed::foraging::Fora
     if args.trials == 0 {
         bail!("--trials must be at least 1");
     }
+    prepare_out(args.out.as_deref())?;
     let cfg = T::configure(&TestbedArgs {
         map: String::new(),
         robots: args.robots,
@@ -400,8 +403,7 @@ fn foraging<T: fedaif::testbed::Testbed<Config = fedaif::testbed::foraging::Fora
             "testbed": T::NAME, "config": cfg, "trials": args.trials,
             "seed": args.seed, "ablate": args.ablate.map(|c| format!("{c:?}")), "arms": arms,
         });
-        write_outputs(&dir, &config, &results, &summaries, &pairs)
-            .with_context(|| format!("writing results to {}", dir.display()))?;
+        save_results(&dir, |d| write_outputs(d, &config, &results, &summaries, &pairs))?;
         eprintln!("wrote {}/trials.csv and summary.json", dir.display());
     }
     Ok(())
@@ -447,6 +449,7 @@ fn rocksample(args: RockSampleArgs) -> anyhow::Result<()> {
     if args.trials == 0 {
         bail!("--trials must be at least 1");
     }
+    prepare_out(args.out.as_deref())?;
     let cfg = RockSample::configure(&TestbedArgs {
         map: args.map.clone(),
         robots: args.robots,
@@ -505,8 +508,7 @@ fn rocksample(args: RockSampleArgs) -> anyhow::Result<()> {
             "testbed": "rocksample", "map": args.map, "config": cfg, "trials": args.trials,
             "seed": args.seed, "ablate": args.ablate.map(|c| format!("{c:?}")), "arms": arms,
         });
-        write_outputs(&dir, &config, &results, &summaries, &pairs)
-            .with_context(|| format!("writing results to {}", dir.display()))?;
+        save_results(&dir, |d| write_outputs(d, &config, &results, &summaries, &pairs))?;
         eprintln!("wrote {}/trials.csv and summary.json", dir.display());
     }
     Ok(())
@@ -563,6 +565,37 @@ fn run_arms<T: fedaif::testbed::Testbed>(
     })
 }
 
+/// Create the output directory `dir` (when given) and check that a file can be written
+/// in it, before any trial runs: a bad `--out` is refused at once, not after the run.
+fn prepare_out(dir: Option<&std::path::Path>) -> anyhow::Result<()> {
+    let Some(dir) = dir else { return Ok(()) };
+    std::fs::create_dir_all(dir).with_context(|| format!("--out {}: cannot create the directory", dir.display()))?;
+    let probe = dir.join(format!(".fedaif-write-test-{}", std::process::id()));
+    std::fs::write(&probe, b"").with_context(|| format!("--out {}: cannot write there", dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// Write the results into `dir` with `write`; if that fails (the directory went away, the
+/// disk filled), write them into a fallback directory in the temp dir instead and fail
+/// naming both, so the results of a long run are never lost.
+fn save_results(dir: &std::path::Path, write: impl Fn(&std::path::Path) -> std::io::Result<()>) -> anyhow::Result<()> {
+    let Err(e) = write(dir) else { return Ok(()) };
+    let fallback = std::env::temp_dir().join(format!("fedaif-results-{}", std::process::id()));
+    match write(&fallback) {
+        Ok(()) => bail!(
+            "writing results to {}: {e}; they were saved in {} instead",
+            dir.display(),
+            fallback.display()
+        ),
+        Err(e2) => bail!(
+            "writing results to {}: {e}; the fallback {} failed too: {e2}",
+            dir.display(),
+            fallback.display()
+        ),
+    }
+}
+
 fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.command {
@@ -598,5 +631,38 @@ fn main() -> ExitCode {
             eprintln!("fedaif: error: {e:#}");
             ExitCode::from(2)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Results that cannot be written where asked go to the fallback directory, and the
+    /// error names both; `prepare_out` refuses such a directory before any run.
+    #[test]
+    fn unwritable_results_go_to_the_fallback() {
+        let file = std::env::temp_dir().join(format!("fedaif-main-test-{}", std::process::id()));
+        std::fs::write(&file, b"a file, not a directory").unwrap();
+        let dir = file.join("out");
+        assert!(
+            prepare_out(Some(&dir))
+                .unwrap_err()
+                .to_string()
+                .contains("cannot create")
+        );
+        let write = |d: &std::path::Path| {
+            std::fs::create_dir_all(d)?;
+            std::fs::write(d.join("r.txt"), b"results")
+        };
+        let err = save_results(&dir, write).unwrap_err().to_string();
+        let fallback = std::env::temp_dir().join(format!("fedaif-results-{}", std::process::id()));
+        assert!(
+            err.contains(&dir.display().to_string()) && err.contains(&fallback.display().to_string()),
+            "{err}"
+        );
+        assert_eq!(std::fs::read(fallback.join("r.txt")).unwrap(), b"results");
+        std::fs::remove_dir_all(&fallback).unwrap();
+        std::fs::remove_file(&file).unwrap();
     }
 }

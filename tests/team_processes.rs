@@ -491,7 +491,11 @@ fn soak_check(testbed: &[&str], minutes: &str, kill_every: &str, min_episodes: u
     );
     // A time-bounded soak says so in its header, and ends with one verdict line.
     let header = out.lines().next().unwrap();
-    assert!(header.contains("episodes until 25 s have passed"), "{header}");
+    let seconds = (minutes.parse::<f64>().unwrap() * 60.0).round();
+    assert!(
+        header.contains(&format!("episodes until {seconds} s have passed")),
+        "{header}"
+    );
     let last = out.lines().last().unwrap();
     assert!(last.starts_with("soak PASS: "), "{last}");
     assert_eq!(out.matches("soak PASS").count() + out.matches("soak FAIL").count(), 1);

@@ -33,9 +33,15 @@ use thiserror::Error;
 use super::{ConjugateFamily, FamilyError, FamilyKind, SparseVec};
 
 /// Relative tolerance of the positive-semidefiniteness check in
-/// [`ConjugateFamily::check_increment`]: the smallest eigenvalue of the precision block
-/// must be at least `−PSD_TOLERANCE · max(1, max |entry|)`.
+/// [`ConjugateFamily::check_increment`]: the smallest eigenvalue of an `s × s` precision
+/// block must be at least `−max(PSD_TOLERANCE, s · F32_ROUNDING) · max(1, max |entry|)`.
 pub const PSD_TOLERANCE: f64 = 1e-9;
+
+/// The largest relative rounding error of an f32 value (2⁻²⁴). Rounding every entry of a
+/// positive semidefinite `s × s` block to f32 (the f32 wire encoding) moves its smallest
+/// eigenvalue by at most `‖E‖₂ ≤ ‖E‖_F ≤ s · 2⁻²⁴ · max |entry|`, so the check accepts the
+/// f32 rounding of every semidefinite increment, low-rank ones (a leg of samples) included.
+pub const F32_ROUNDING: f64 = 1.0 / 16_777_216.0;
 
 /// Why a [`Gaussian`] family could not be built.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -547,8 +553,9 @@ impl ConjugateFamily for Gaussian {
     }
 
     /// Range and finiteness, then the precision block must be positive semidefinite:
-    /// smallest eigenvalue `≥ −PSD_TOLERANCE · max(1, max |entry|)` ([`PSD_TOLERANCE`]),
-    /// checked on the rows and columns the increment touches. A Cholesky factorization
+    /// smallest eigenvalue `≥ −max(PSD_TOLERANCE, s · F32_ROUNDING) · max(1, max |entry|)`
+    /// for an `s × s` block ([`PSD_TOLERANCE`], [`F32_ROUNDING`]: any f32 rounding of a
+    /// semidefinite block passes), checked on the rows and columns the increment touches. A Cholesky factorization
     /// of the block shifted by the tolerance accepts quickly; only when it fails is the
     /// smallest eigenvalue computed, and it decides.
     fn check_increment(&self, inc: &SparseVec) -> Result<(), FamilyError> {
@@ -585,7 +592,7 @@ impl ConjugateFamily for Gaussian {
             block[(b, a)] = v;
             max_abs = max_abs.max(v.abs());
         }
-        let tol = PSD_TOLERANCE * max_abs.max(1.0);
+        let tol = PSD_TOLERANCE.max(s as f64 * F32_ROUNDING) * max_abs.max(1.0);
         let mut shifted = block.clone();
         for a in 0..s {
             shifted[(a, a)] += tol;
@@ -845,6 +852,50 @@ mod tests {
             assert!(close(*a, *b, 1e-14));
         }
         assert_eq!(big.nnz(), inc.nnz());
+    }
+
+    /// A leg's low-rank precision increment rounded to f32 entry by entry (what the f32
+    /// wire encoding delivers) passes the semidefiniteness check; one with an eigenvalue
+    /// of −1e-3 of its largest entry does not.
+    #[test]
+    fn f32_rounded_low_rank_increments_pass_the_psd_check() {
+        let m = 144;
+        let g = Gaussian::new(m, 0.1).unwrap();
+        let centres: Vec<(f64, f64)> = (0..m)
+            .map(|k| ((k % 12) as f64 / 11.0, (k / 12) as f64 / 11.0))
+            .collect();
+        let phi = |x: (f64, f64)| -> Vec<f64> {
+            centres
+                .iter()
+                .map(|c| (-((x.0 - c.0).powi(2) + (x.1 - c.1).powi(2)) / (2.0 * 0.12f64.powi(2))).exp())
+                .collect()
+        };
+        let xs: Vec<Vec<f64>> = (0..5)
+            .map(|i| phi((0.1 + 0.17 * i as f64, 0.33 + 0.05 * i as f64)))
+            .collect();
+        let data: Vec<(&[f64], f64)> = xs.iter().map(|x| (&x[..], 0.7)).collect();
+        let inc = g.increment(&data);
+        let rounded = SparseVec::from_pairs(inc.iter().map(|(k, v)| (k as u32, f64::from(v as f32))).collect());
+        assert!(
+            rounded.iter().zip(inc.iter()).any(|(a, b)| a.1 != b.1),
+            "rounding changed nothing"
+        );
+        assert!(g.check_increment(&inc).is_ok());
+        assert!(g.check_increment(&rounded).is_ok(), "{:?}", g.check_increment(&rounded));
+        // Minus 1e-3 of the largest entry on the diagonal of the corner feature, which
+        // the samples barely touch: indefinite beyond any rounding.
+        let max = inc.iter().map(|(_, v)| v.abs()).fold(0.0, f64::max);
+        let corner = g.precision_index(m - 1, m - 1) as u32;
+        let mut pairs: Vec<(u32, f64)> = inc.iter().map(|(k, v)| (k as u32, v)).collect();
+        match pairs.iter_mut().find(|p| p.0 == corner) {
+            Some(p) => {
+                assert!(p.1 < 1e-6 * max, "the corner is touched: {}", p.1);
+                p.1 -= 1e-3 * max;
+            }
+            None => pairs.push((corner, -1e-3 * max)),
+        }
+        pairs.sort_by_key(|p| p.0);
+        assert!(g.check_increment(&SparseVec::from_pairs(pairs)).is_err());
     }
 
     #[test]
