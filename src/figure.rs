@@ -21,6 +21,8 @@ pub struct Series {
     pub points: Vec<(f64, f64, f64)>,
     /// Drawn dashed (a baseline).
     pub dashed: bool,
+    /// Points and bars only, no line (categorical values).
+    pub points_only: bool,
 }
 
 /// One chart of a figure.
@@ -34,6 +36,9 @@ pub struct Panel {
     pub y_label: String,
     /// A base-10 logarithmic y axis (every y must be positive).
     pub log_y: bool,
+    /// Names of categorical x values: x = k is labelled `categories[k]` (empty: a
+    /// numeric axis).
+    pub categories: Vec<String>,
     /// The lines.
     pub series: Vec<Series>,
 }
@@ -128,6 +133,23 @@ fn check(name: &str, panels: &[Panel]) -> Result<Vec<String>, FigureError> {
     Ok(names)
 }
 
+/// The upper corner whose quarter of the chart holds fewer points.
+fn legend_position(p: &Panel, (x0, x1): (f64, f64), (y0, y1): (f64, f64)) -> SeriesLabelPosition {
+    let (xm, ym) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    let count = |left: bool| {
+        p.series
+            .iter()
+            .flat_map(|s| s.points.iter())
+            .filter(|q| axis_y(p.log_y, q.1) > ym && (q.0 < xm) == left)
+            .count()
+    };
+    if count(true) <= count(false) {
+        SeriesLabelPosition::UpperLeft
+    } else {
+        SeriesLabelPosition::UpperRight
+    }
+}
+
 fn draw_on<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     title: &str,
@@ -161,6 +183,9 @@ fn draw_on<DB: DrawingBackend>(
             .y_label_area_size(66)
             .build_cartesian_2d(x0..x1, y0..y1)?;
         let log_y = p.log_y;
+        // Decimals for about five labelled steps over the axis.
+        let step = (y1 - y0) / 5.0;
+        let y_decimals = if step > 0.0 { (-step.log10().floor()).clamp(0.0, 6.0) as usize } else { 2 };
         let y_fmt = move |v: &f64| {
             if log_y {
                 // Two significant digits.
@@ -171,19 +196,28 @@ fn draw_on<DB: DrawingBackend>(
                 let d = (1 - e).max(0) as usize;
                 format!("{r:.d$}")
             } else {
-                format!("{v:.0}")
+                format!("{v:.y_decimals$}")
             }
         };
+        let cats = &p.categories;
         let x_fmt = |v: &f64| {
-            if (v - v.round()).abs() < 1e-9 {
+            if (v - v.round()).abs() >= 1e-9 {
+                String::new()
+            } else if cats.is_empty() {
                 format!("{v:.0}")
             } else {
-                String::new()
+                usize::try_from(v.round() as i64)
+                    .ok()
+                    .and_then(|k| cats.get(k))
+                    .cloned()
+                    .unwrap_or_default()
             }
         };
-        chart
-            .configure_mesh()
-            .x_desc(p.x_label.as_str())
+        let mut mesh = chart.configure_mesh();
+        if !cats.is_empty() {
+            mesh.x_labels(cats.len() * 2 + 1);
+        }
+        mesh.x_desc(p.x_label.as_str())
             .y_desc(p.y_label.as_str())
             .x_label_formatter(&x_fmt)
             .y_label_formatter(&y_fmt)
@@ -196,7 +230,9 @@ fn draw_on<DB: DrawingBackend>(
             let color = PALETTE[k % PALETTE.len()];
             let line: Vec<(f64, f64)> = s.points.iter().map(|q| (q.0, axis_y(log_y, q.1))).collect();
             let style = color.stroke_width(2);
-            let drawn = if s.dashed {
+            let drawn = if s.points_only {
+                chart.draw_series(line.iter().map(|&(x, y)| Circle::new((x, y), 5, color.filled())))?
+            } else if s.dashed {
                 chart.draw_series(DashedLineSeries::new(line.clone(), 6, 4, style))?
             } else {
                 chart.draw_series(LineSeries::new(line.clone(), style))?
@@ -219,7 +255,7 @@ fn draw_on<DB: DrawingBackend>(
         }
         chart
             .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
+            .position(legend_position(p, (x0, x1), (y0, y1)))
             .label_font(("sans-serif", 13))
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK.mix(0.4))
@@ -262,10 +298,12 @@ mod tests {
             x_label: "n".into(),
             y_label: "y".into(),
             log_y,
+            categories: Vec::new(),
             series: vec![Series {
                 name: "a".into(),
                 points: ys.iter().enumerate().map(|(i, &y)| (i as f64, y, 0.1)).collect(),
                 dashed: false,
+                points_only: false,
             }],
         }
     }

@@ -256,6 +256,15 @@ fn monitoring(args: MonitoringArgs) -> anyhow::Result<()> {
         save_results(&dir, |d| {
             mon::write_outputs(d, &config, &results, &summaries, &pairs, &maps, cfg.budget)
         })?;
+        let title = format!(
+            "Monitoring, {} field: {} robots, {} paired trials, seed {}",
+            format!("{:?}", args.field).to_lowercase(),
+            args.robots,
+            args.trials,
+            args.seed
+        );
+        let (png, _) = mon::figure(&dir, &title, &results, &summaries, cfg.budget)?;
+        eprintln!("drew {} and .svg", png.display());
         eprintln!(
             "wrote {}/trials.csv, curve.csv, summary.json and episode.json",
             dir.display()

@@ -155,6 +155,7 @@ pub fn panels(rows: &[SweepRow]) -> Vec<Panel> {
                     .map(|r| (r.robots as f64, r.reward.mean, r.reward.half_width))
                     .collect(),
                 dashed: arm.ends_with("NP"),
+                points_only: false,
             })
             .filter(|s| !s.points.is_empty())
             .collect();
@@ -163,6 +164,7 @@ pub fn panels(rows: &[SweepRow]) -> Vec<Panel> {
             x_label: "robots n".into(),
             y_label: "team reward (mean ± 95% CI)".into(),
             log_y: false,
+            categories: Vec::new(),
             series,
         });
     }
@@ -179,6 +181,7 @@ pub fn panels(rows: &[SweepRow]) -> Vec<Panel> {
                     name: format!("{} {}", variant_name(v), label(arm)),
                     points,
                     dashed: v == Variant::Dirichlet,
+                    points_only: false,
                 });
             }
         }
@@ -189,17 +192,20 @@ pub fn panels(rows: &[SweepRow]) -> Vec<Panel> {
         name: "paper, joint enumeration".into(),
         points: vec![(2.0, 140.0, 0.0), (3.0, 1_500.0, 0.0), (4.0, 22_000.0, 0.0)],
         dashed: true,
+        points_only: false,
     });
     time.push(Series {
         name: "paper, CF-CP (range)".into(),
         points: vec![(2.0, 70.0, 0.0), (6.0, 780.0, 0.0)],
         dashed: true,
+        points_only: false,
     });
     out.push(Panel {
         title: "planning time per round".into(),
         x_label: "robots n".into(),
         y_label: "µs per round (wall clock, log scale)".into(),
         log_y: true,
+        categories: Vec::new(),
         series: time,
     });
     out

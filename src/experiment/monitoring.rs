@@ -813,3 +813,76 @@ mod tests {
         }
     }
 }
+
+/// The figure of one monitoring run, `monitoring.png` and `.svg` in `dir`: RMSE against
+/// the mean budget spent for every arm (the paper's left panel), the final RMSE per arm,
+/// and the co-committed waypoints per episode per arm (means ± 95% CI over the trials).
+pub fn figure(
+    dir: &Path,
+    title: &str,
+    results: &[(String, Vec<MonTrial>)],
+    summaries: &[MonSummary],
+    budget: f64,
+) -> Result<(std::path::PathBuf, std::path::PathBuf), crate::figure::FigureError> {
+    use crate::figure::{Panel, Series, draw};
+    let steps = (budget / CURVE_STEP).round() as usize;
+    let curves = results
+        .iter()
+        .map(|(arm, ts)| Series {
+            name: arm.clone(),
+            points: (0..=steps)
+                .filter_map(|k| {
+                    let b = k as f64 * CURVE_STEP;
+                    let xs: Vec<f64> = ts.iter().map(|t| t.rmse_at(b)).filter(|v| v.is_finite()).collect();
+                    (!xs.is_empty()).then(|| {
+                        let m = mean_ci(&xs);
+                        (b, m.mean, m.half_width)
+                    })
+                })
+                .collect(),
+            dashed: arm.starts_with("NF"),
+            points_only: false,
+        })
+        .collect();
+    let categories: Vec<String> = summaries.iter().map(|s| s.arm.clone()).collect();
+    let per_arm = |name: &str, f: &dyn Fn(&MonSummary) -> MeanCi| Series {
+        name: name.into(),
+        points: summaries
+            .iter()
+            .enumerate()
+            .map(|(k, s)| {
+                let m = f(s);
+                (k as f64, m.mean, m.half_width)
+            })
+            .collect(),
+        dashed: false,
+        points_only: true,
+    };
+    let panels = [
+        Panel {
+            title: "RMSE against budget spent".into(),
+            x_label: "mean travel budget spent per robot".into(),
+            y_label: "RMSE on the 40×40 grid".into(),
+            log_y: false,
+            categories: Vec::new(),
+            series: curves,
+        },
+        Panel {
+            title: "final RMSE".into(),
+            x_label: "arm".into(),
+            y_label: "RMSE (mean ± 95% CI)".into(),
+            log_y: false,
+            categories: categories.clone(),
+            series: vec![per_arm("final RMSE", &|s| s.rmse)],
+        },
+        Panel {
+            title: "co-committed waypoints".into(),
+            x_label: "arm".into(),
+            y_label: "per episode (mean ± 95% CI)".into(),
+            log_y: false,
+            categories,
+            series: vec![per_arm("co-visits", &|s| s.co_visits)],
+        },
+    ];
+    draw(&dir.join("monitoring"), title, &panels)
+}
