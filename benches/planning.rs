@@ -220,7 +220,7 @@ fn monitoring_testbed(c: &mut Criterion) {
         .map(|r| move |e: &[f64], rho: &[f64]| r.candidates(0, e, rho))
         .collect();
     let models: Vec<&dyn Rollouts<GaussianPlan>> = rollouts.iter().map(|r| r as &dyn Rollouts<_>).collect();
-    let pc = cfg(EpistemicMode::Exact, true);
+    let pc = cfg_of(EpistemicMode::Exact, true);
     let mut g = c.benchmark_group("plan_round/monitoring_testbed_m144_n3");
     g.sample_size(10);
     g.bench_function("cp", |b| {

@@ -185,7 +185,11 @@ fn draw_on<DB: DrawingBackend>(
         let log_y = p.log_y;
         // Decimals for about five labelled steps over the axis.
         let step = (y1 - y0) / 5.0;
-        let y_decimals = if step > 0.0 { (-step.log10().floor()).clamp(0.0, 6.0) as usize } else { 2 };
+        let y_decimals = if step > 0.0 {
+            (-step.log10().floor()).clamp(0.0, 6.0) as usize
+        } else {
+            2
+        };
         let y_fmt = move |v: &f64| {
             if log_y {
                 // Two significant digits.

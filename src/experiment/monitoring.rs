@@ -759,61 +759,6 @@ pub fn write_outputs(
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn arms_parse_and_the_baselines_are_refused_for_teams() {
-        for a in MONITORING_ARMS {
-            assert_eq!(MonArm::parse(a).unwrap().name(), a);
-        }
-        assert!(MonArm::parse("Oracle").is_err());
-        assert!(MonArm::parse("CF-JP").is_err());
-        assert!(MonArm::parse("Spiral").unwrap_err().contains("Voronoi"));
-    }
-
-    #[test]
-    fn lawnmower_bands_cover_the_rows_in_serpentine_order() {
-        let cfg = MonitoringConfig::synthetic(3);
-        let all: Vec<usize> = (0..3).flat_map(|i| lawnmower_route(&cfg, i)).collect();
-        let mut sorted = all.clone();
-        sorted.sort_unstable();
-        assert_eq!(sorted, (0..64).collect::<Vec<_>>());
-        let r = lawnmower_route(&cfg, 0);
-        assert_eq!(&r[..9], &[0, 1, 2, 3, 4, 5, 6, 7, 15]);
-        let walk: Vec<usize> = (0..5).map(|k| ping_pong(&[4, 5, 6], k)).collect();
-        assert_eq!(walk, vec![4, 5, 6, 5, 4]);
-    }
-
-    /// The baselines spend the budget, fuse exactly and map the field; Voronoi robots
-    /// never commit to one waypoint together while their cells hold candidates.
-    #[test]
-    fn the_baselines_map_the_field_and_fuse_exactly() {
-        let cfg = MonitoringConfig::synthetic(3);
-        let scorer = Scorer::new(&cfg);
-        for arm in [MonArm::Voronoi, MonArm::Lawnmower] {
-            let (t, map) = run(&scorer, 3, 1, &arm);
-            assert!(t.fusion_error < 1e-12, "{}: {}", arm.name(), t.fusion_error);
-            assert!(
-                t.rmse < t.curve[0].1,
-                "{}: {} from {}",
-                arm.name(),
-                t.rmse,
-                t.curve[0].1
-            );
-            let spent = t.curve.last().unwrap().0;
-            assert!(
-                spent > cfg.budget - 0.5 && spent <= cfg.budget,
-                "{}: {spent}",
-                arm.name()
-            );
-            assert_eq!(map.paths.len(), 3);
-            assert_eq!(map.samples.len(), map.samples.iter().filter(|s| s.0 < 3).count());
-        }
-    }
-}
-
 /// The figure of one monitoring run, `monitoring.png` and `.svg` in `dir`: RMSE against
 /// the mean budget spent for every arm (the paper's left panel), the final RMSE per arm,
 /// and the co-committed waypoints per episode per arm (means ± 95% CI over the trials).
@@ -885,4 +830,59 @@ pub fn figure(
         },
     ];
     draw(&dir.join("monitoring"), title, &panels)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn arms_parse_and_the_baselines_are_refused_for_teams() {
+        for a in MONITORING_ARMS {
+            assert_eq!(MonArm::parse(a).unwrap().name(), a);
+        }
+        assert!(MonArm::parse("Oracle").is_err());
+        assert!(MonArm::parse("CF-JP").is_err());
+        assert!(MonArm::parse("Spiral").unwrap_err().contains("Voronoi"));
+    }
+
+    #[test]
+    fn lawnmower_bands_cover_the_rows_in_serpentine_order() {
+        let cfg = MonitoringConfig::synthetic(3);
+        let all: Vec<usize> = (0..3).flat_map(|i| lawnmower_route(&cfg, i)).collect();
+        let mut sorted = all.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..64).collect::<Vec<_>>());
+        let r = lawnmower_route(&cfg, 0);
+        assert_eq!(&r[..9], &[0, 1, 2, 3, 4, 5, 6, 7, 15]);
+        let walk: Vec<usize> = (0..5).map(|k| ping_pong(&[4, 5, 6], k)).collect();
+        assert_eq!(walk, vec![4, 5, 6, 5, 4]);
+    }
+
+    /// The baselines spend the budget, fuse exactly and map the field; Voronoi robots
+    /// never commit to one waypoint together while their cells hold candidates.
+    #[test]
+    fn the_baselines_map_the_field_and_fuse_exactly() {
+        let cfg = MonitoringConfig::synthetic(3);
+        let scorer = Scorer::new(&cfg);
+        for arm in [MonArm::Voronoi, MonArm::Lawnmower] {
+            let (t, map) = run(&scorer, 3, 1, &arm);
+            assert!(t.fusion_error < 1e-12, "{}: {}", arm.name(), t.fusion_error);
+            assert!(
+                t.rmse < t.curve[0].1,
+                "{}: {} from {}",
+                arm.name(),
+                t.rmse,
+                t.curve[0].1
+            );
+            let spent = t.curve.last().unwrap().0;
+            assert!(
+                spent > cfg.budget - 0.5 && spent <= cfg.budget,
+                "{}: {spent}",
+                arm.name()
+            );
+            assert_eq!(map.paths.len(), 3);
+            assert_eq!(map.samples.len(), map.samples.iter().filter(|s| s.0 < 3).count());
+        }
+    }
 }
