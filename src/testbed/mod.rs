@@ -23,6 +23,25 @@ use crate::plan::{Candidate, Coordinated, PlanCodec};
 use crate::round::inproc::PlanEntries;
 use crate::wire::Schema;
 
+/// `Ok` when `bytes` is `expected` long, else the length error naming `what` (for the
+/// testbeds' fixed-layout codecs).
+pub(crate) fn codec_length(what: &'static str, bytes: &[u8], expected: usize) -> Result<(), CodecError> {
+    if bytes.len() == expected {
+        Ok(())
+    } else {
+        Err(CodecError::Length {
+            what,
+            got: bytes.len(),
+            expected,
+        })
+    }
+}
+
+/// The little-endian u16 at byte `k` of `b` (the caller has checked the length).
+pub(crate) fn u16_at(b: &[u8], k: usize) -> u16 {
+    u16::from_le_bytes([b[k], b[k + 1]])
+}
+
 /// Why a field read from another process, or a configuration, was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CodecError {

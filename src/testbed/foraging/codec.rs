@@ -8,6 +8,7 @@
 //! | [`Cell`] | 4 | `x u16`, `y u16` (inside the grid) |
 
 use super::{Action, Cell, ForagingConfig, MAX_READINGS, Variant};
+use crate::testbed::u16_at;
 use crate::testbed::{Codec, CodecError};
 
 /// What a robot observes after an action: its cell, its harvest (site and apples,
@@ -24,10 +25,6 @@ pub struct Obs {
 
 fn out_of_range(what: &'static str, value: i64, allowed: String) -> CodecError {
     CodecError::OutOfRange { what, value, allowed }
-}
-
-fn u16_at(b: &[u8], k: usize) -> u16 {
-    u16::from_le_bytes([b[k], b[k + 1]])
 }
 
 fn put_u16(out: &mut Vec<u8>, v: usize) {

@@ -9,6 +9,7 @@
 
 use super::{MAX_SAMPLES, MonitoringConfig};
 use crate::testbed::{Codec, CodecError};
+use crate::testbed::{codec_length as length, u16_at};
 
 /// One leg: go to a waypoint.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -40,22 +41,6 @@ pub struct State {
     pub waypoint: usize,
     /// Travel so far (budget spent).
     pub travelled: f64,
-}
-
-fn length(what: &'static str, bytes: &[u8], expected: usize) -> Result<(), CodecError> {
-    if bytes.len() == expected {
-        Ok(())
-    } else {
-        Err(CodecError::Length {
-            what,
-            got: bytes.len(),
-            expected,
-        })
-    }
-}
-
-fn u16_at(b: &[u8], k: usize) -> u16 {
-    u16::from_le_bytes([b[k], b[k + 1]])
 }
 
 fn f64_at(b: &[u8], k: usize) -> f64 {

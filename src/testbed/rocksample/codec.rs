@@ -10,6 +10,7 @@
 
 use super::{Action, Cell, RsConfig};
 use crate::testbed::{Codec, CodecError};
+use crate::testbed::{codec_length as length, u16_at};
 
 /// What a rover observes after an action: the reading or sample it took, whether it
 /// exited, and its cell afterwards.
@@ -23,22 +24,6 @@ pub struct Obs {
     pub exited: bool,
     /// The rover's cell after the step.
     pub cell: Cell,
-}
-
-fn length(what: &'static str, bytes: &[u8], expected: usize) -> Result<(), CodecError> {
-    if bytes.len() == expected {
-        Ok(())
-    } else {
-        Err(CodecError::Length {
-            what,
-            got: bytes.len(),
-            expected,
-        })
-    }
-}
-
-fn u16_at(b: &[u8], k: usize) -> u16 {
-    u16::from_le_bytes([b[k], b[k + 1]])
 }
 
 fn rock(cfg: &RsConfig, what: &'static str, r: u16) -> Result<usize, CodecError> {
