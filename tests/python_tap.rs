@@ -1,9 +1,11 @@
 //! `scripts/tap.py` against a live team: the real `fedaif team` launcher with three robots,
 //! tapped over iceoryx2 from Python, every block decoded with `scripts/decode_block.py`.
-//! Needs the iceoryx2 Python package (`pip install iceoryx2==0.10.0`): without it the
-//! test fails saying so, unless `FEDAIF_SKIP_PYTHON_TAP=1` asks to skip it (`.ci/run` sets
-//! it, with a warning, when the package cannot be installed). Every process the test
-//! starts is bounded by a deadline and stopped by the test.
+//! Needs the iceoryx2 Python package (`pip install iceoryx2==0.10.0`, the optional set-up
+//! step): without it the test prints SKIPPED and what to install (see it with
+//! `cargo test --test python_tap -- --nocapture`), and with `FEDAIF_REQUIRE_PYTHON_TAP=1`
+//! it fails instead (`.ci/run` sets that once it has installed the package, so CI never
+//! skips it silently). Every process the test starts is bounded by a deadline and stopped
+//! by the test.
 
 mod common;
 use common::wait_with_deadline;
@@ -122,14 +124,16 @@ fn the_python_tap_decodes_a_live_teams_blocks() {
         Err(_) => false,
     };
     if !has_iceoryx2 {
-        if std::env::var_os("FEDAIF_SKIP_PYTHON_TAP").is_some_and(|v| v == "1") {
-            eprintln!("SKIPPED: the iceoryx2 Python package is not installed (FEDAIF_SKIP_PYTHON_TAP=1)");
-            return;
-        }
-        panic!(
-            "the iceoryx2 Python package is not installed: run `pip install iceoryx2==0.10.0`, \
-             or set FEDAIF_SKIP_PYTHON_TAP=1 to skip this test"
+        assert!(
+            std::env::var_os("FEDAIF_REQUIRE_PYTHON_TAP").is_none_or(|v| v != "1"),
+            "FEDAIF_REQUIRE_PYTHON_TAP=1 but the iceoryx2 Python package is not installed: \
+             run `python3 -m pip install iceoryx2==0.10.0`"
         );
+        eprintln!(
+            "SKIPPED: the iceoryx2 Python package is not installed; \
+             `python3 -m pip install iceoryx2==0.10.0` runs this test"
+        );
+        return;
     }
 
     let run = format!("pytap-{}", std::process::id());
