@@ -253,7 +253,7 @@ fn monitoring(args: MonitoringArgs) -> anyhow::Result<()> {
             "testbed": "monitoring", "config": cfg, "trials": args.trials,
             "seed": args.seed, "arms": names,
         });
-        save_results(&dir, |d| {
+        fedaif::runtime::launcher::save("the results", &dir, "dir", &|d| {
             mon::write_outputs(d, &config, &results, &summaries, &pairs, &maps, cfg.budget)
         })?;
         let title = format!(
@@ -324,18 +324,12 @@ fn foraging<T: fedaif::testbed::Testbed<Config = fedaif::testbed::foraging::Fora
     })?;
     // Joint enumeration evaluates (sites + 1)^n assignments per round: a default arm up
     // to 10^4 of them (n <= 5), refused past MAX_JOINT_ASSIGNMENTS.
-    let assignments = ((cfg.sites + 1) as u64)
-        .checked_pow(cfg.robots as u32)
-        .unwrap_or(u64::MAX);
+    let assignments = fedaif::experiment::foraging::joint_assignments(&cfg);
     let names: Vec<String> = args.arms.unwrap_or_else(|| {
-        let mut v: Vec<String> = ["NF-NP", "CF-NP", "CF-CP-exact"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-        if assignments <= 10_000 {
-            v.push("CF-JP".into());
-        }
-        v
+        fedaif::experiment::foraging::default_arms(&cfg)
+            .into_iter()
+            .map(String::from)
+            .collect()
     });
     let arms: Vec<Arm> = names
         .iter()
@@ -383,8 +377,7 @@ fn foraging<T: fedaif::testbed::Testbed<Config = fedaif::testbed::foraging::Fora
     print!("{}", table(&summaries));
     println!("\nco-sense here counts co-targeted (round, site) pairs; per round (T = 1, a round is a step):");
     for (a, t) in &results {
-        let rate: Vec<f64> = t.iter().map(|m| m.co_sense / m.episode_steps.max(1.0)).collect();
-        println!("  {a:<13} {:.3}", rate.iter().sum::<f64>() / rate.len() as f64);
+        println!("  {a:<13} {:.3}", fedaif::experiment::foraging::co_target_rate(t));
     }
     let measured: Vec<_> = summaries.iter().filter(|s| s.optimum_fraction.is_some()).collect();
     if !measured.is_empty() {
@@ -412,7 +405,9 @@ fn foraging<T: fedaif::testbed::Testbed<Config = fedaif::testbed::foraging::Fora
             "testbed": T::NAME, "config": cfg, "trials": args.trials,
             "seed": args.seed, "ablate": args.ablate.map(|c| format!("{c:?}")), "arms": arms,
         });
-        save_results(&dir, |d| write_outputs(d, &config, &results, &summaries, &pairs))?;
+        fedaif::runtime::launcher::save("the results", &dir, "dir", &|d| {
+            write_outputs(d, &config, &results, &summaries, &pairs)
+        })?;
         eprintln!("wrote {}/trials.csv and summary.json", dir.display());
     }
     Ok(())
@@ -517,7 +512,9 @@ fn rocksample(args: RockSampleArgs) -> anyhow::Result<()> {
             "testbed": "rocksample", "map": args.map, "config": cfg, "trials": args.trials,
             "seed": args.seed, "ablate": args.ablate.map(|c| format!("{c:?}")), "arms": arms,
         });
-        save_results(&dir, |d| write_outputs(d, &config, &results, &summaries, &pairs))?;
+        fedaif::runtime::launcher::save("the results", &dir, "dir", &|d| {
+            write_outputs(d, &config, &results, &summaries, &pairs)
+        })?;
         eprintln!("wrote {}/trials.csv and summary.json", dir.display());
     }
     Ok(())
@@ -585,26 +582,6 @@ fn prepare_out(dir: Option<&std::path::Path>) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Write the results into `dir` with `write`; if that fails (the directory went away, the
-/// disk filled), write them into a fallback directory in the temp dir instead and fail
-/// naming both, so the results of a long run are never lost.
-fn save_results(dir: &std::path::Path, write: impl Fn(&std::path::Path) -> std::io::Result<()>) -> anyhow::Result<()> {
-    let Err(e) = write(dir) else { return Ok(()) };
-    let fallback = std::env::temp_dir().join(format!("fedaif-results-{}", std::process::id()));
-    match write(&fallback) {
-        Ok(()) => bail!(
-            "writing results to {}: {e}; they were saved in {} instead",
-            dir.display(),
-            fallback.display()
-        ),
-        Err(e2) => bail!(
-            "writing results to {}: {e}; the fallback {} failed too: {e2}",
-            dir.display(),
-            fallback.display()
-        ),
-    }
-}
-
 fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.command {
@@ -664,8 +641,10 @@ mod tests {
             std::fs::create_dir_all(d)?;
             std::fs::write(d.join("r.txt"), b"results")
         };
-        let err = save_results(&dir, write).unwrap_err().to_string();
-        let fallback = std::env::temp_dir().join(format!("fedaif-results-{}", std::process::id()));
+        let err = fedaif::runtime::launcher::save("the results", &dir, "dir", &write)
+            .unwrap_err()
+            .to_string();
+        let fallback = std::env::temp_dir().join(format!("fedaif-{}-the-results.dir", std::process::id()));
         assert!(
             err.contains(&dir.display().to_string()) && err.contains(&fallback.display().to_string()),
             "{err}"

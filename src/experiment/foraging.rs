@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use super::report::summarize;
 use super::stats::MeanCi;
-use super::{Arm, run_paired};
+use super::{Arm, TrialMetrics, run_paired};
 use crate::figure::{FigureError, Panel, Series, draw};
 use crate::testbed::foraging::{ForagingBinary, ForagingConfig, ForagingDirichlet, Variant};
 use crate::testbed::{ConfigError, Testbed, TestbedArgs};
@@ -26,6 +26,25 @@ pub fn joint_assignments(cfg: &ForagingConfig) -> u64 {
     ((cfg.sites + 1) as u64)
         .checked_pow(cfg.robots as u32)
         .unwrap_or(u64::MAX)
+}
+
+/// The default arms at this configuration: [`SWEEP_ARMS`], without the joint arm where a
+/// round has more than [`JOINT_DEFAULT_BOUND`] assignments.
+pub fn default_arms(cfg: &ForagingConfig) -> Vec<&'static str> {
+    SWEEP_ARMS
+        .into_iter()
+        .filter(|a| *a != "CF-JP" || joint_assignments(cfg) <= JOINT_DEFAULT_BOUND)
+        .collect()
+}
+
+/// The fraction of rounds in which two or more robots targeted one site, averaged over
+/// trials (a round is a step: the co-sense count per step).
+pub fn co_target_rate(trials: &[TrialMetrics]) -> f64 {
+    trials
+        .iter()
+        .map(|m| m.co_sense / m.episode_steps.max(1.0))
+        .sum::<f64>()
+        / trials.len().max(1) as f64
 }
 
 /// One (variant, n, arm) cell of the sweep.
@@ -68,9 +87,8 @@ fn rows_of<T: Testbed<Config = ForagingConfig>>(
         field: None,
         truncate: None,
     })?;
-    let arms: Vec<Arm> = SWEEP_ARMS
-        .iter()
-        .filter(|a| **a != "CF-JP" || joint_assignments(&cfg) <= JOINT_DEFAULT_BOUND)
+    let arms: Vec<Arm> = default_arms(&cfg)
+        .into_iter()
         .map(|a| Arm::parse(a, None).expect("the sweep's arms parse"))
         .collect();
     let results = run_paired(trials, &arms, progress, |trial, arm| {
@@ -80,7 +98,6 @@ fn rows_of<T: Testbed<Config = ForagingConfig>>(
         .iter()
         .map(|(arm, t)| {
             let s = summarize(arm, t);
-            let rate = t.iter().map(|m| m.co_sense / m.episode_steps.max(1.0)).sum::<f64>() / t.len().max(1) as f64;
             SweepRow {
                 variant,
                 robots,
@@ -88,7 +105,7 @@ fn rows_of<T: Testbed<Config = ForagingConfig>>(
                 trials,
                 reward: s.reward,
                 plan_us: s.plan_us,
-                co_target_rate: rate,
+                co_target_rate: co_target_rate(t),
                 optimum_fraction: s.optimum_fraction,
             }
         })

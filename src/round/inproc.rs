@@ -128,6 +128,15 @@ pub const MAX_OPTIMUM_CHECK: u64 = 10_000;
 type JointRound<P> = (Vec<Vec<crate::plan::Candidate<P>>>, crate::plan::JointOptimum);
 
 impl<T: Testbed> Team<'_, T> {
+    /// Call `f` with the testbed's team value of an assignment of the active robots
+    /// under the shared belief and resources (those of the first active robot).
+    fn with_team_value<R>(&self, info: &RoundInfo, f: impl FnOnce(&crate::plan::TeamValue<'_, PlanOf<T>>) -> R) -> R {
+        let lead = &self.agents[info.active[0]].member;
+        let (eta, rho) = (lead.eta(), lead.resources());
+        let models: Vec<&T::Model> = info.active.iter().map(|&i| &self.agents[i].model).collect();
+        f(&|a: &[&crate::plan::Candidate<PlanOf<T>>]| T::team_value(&models, eta, rho, a))
+    }
+
     /// Centralized joint enumeration over every active robot's candidates under the
     /// shared belief and resources (those of the first active robot), scoring an
     /// assignment by the testbed's team value plus `w` times the joint gain; `None` past
@@ -140,9 +149,9 @@ impl<T: Testbed> Team<'_, T> {
             .iter()
             .map(|&i| self.agents[i].model.candidates(info.t0, eta, rho))
             .collect();
-        let models: Vec<&T::Model> = info.active.iter().map(|&i| &self.agents[i].model).collect();
-        let tv = |a: &[&crate::plan::Candidate<PlanOf<T>>]| T::team_value(&models, eta, rho, a);
-        let best = crate::plan::joint_enumeration(lead.family(), eta, &cands, &tv, w, bound)?;
+        let best = self.with_team_value(info, |tv| {
+            crate::plan::joint_enumeration(lead.family(), eta, &cands, tv, w, bound)
+        })?;
         Some((cands, best))
     }
 
@@ -171,9 +180,12 @@ impl<T: Testbed> Team<'_, T> {
             crate::plan::EpistemicMode::Off => 0.0,
             _ => cfg.epistemic_weight,
         };
-        let round = self.joint_round(info, w, MAX_OPTIMUM_CHECK);
         // Decided on the first round, which has the most candidates: a team too large to
         // enumerate then is not measured at all, rather than only in its late rounds.
+        if self.measure_optimum == Some(false) {
+            return None;
+        }
+        let round = self.joint_round(info, w, MAX_OPTIMUM_CHECK);
         if !*self.measure_optimum.get_or_insert(round.is_some()) {
             return None;
         }
@@ -187,10 +199,9 @@ impl<T: Testbed> Team<'_, T> {
             chosen.push(cands[k].iter().find(|c| c.policy == policy)?);
         }
         let lead = &self.agents[info.active[0]].member;
-        let (eta, rho) = (lead.eta(), lead.resources());
-        let models: Vec<&T::Model> = info.active.iter().map(|&i| &self.agents[i].model).collect();
-        let tv = |a: &[&crate::plan::Candidate<PlanOf<T>>]| T::team_value(&models, eta, rho, a);
-        let seq = crate::plan::round_objective(lead.family(), eta, &chosen, &tv, w);
+        let seq = self.with_team_value(info, |tv| {
+            crate::plan::round_objective(lead.family(), lead.eta(), &chosen, tv, w)
+        });
         Some(seq / best.objective)
     }
 }

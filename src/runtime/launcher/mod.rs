@@ -128,8 +128,9 @@ fn show_progress(bar: &indicatif::ProgressBar, p: super::world::Progress, until:
 }
 
 /// Write `what` to `path`; if that fails, write it to a fallback in the temporary
-/// directory instead and fail naming both, so that a run's results are never lost.
-fn save(
+/// directory (`fedaif-<pid>-<what>.<ext>`) instead and fail naming both, so that a run's
+/// results are never lost. The experiments use it for their `--out` directories too.
+pub fn save(
     what: &'static str,
     path: &std::path::Path,
     ext: &str,
