@@ -5,6 +5,8 @@
 //! A figure is a row of [`Panel`]s; a series keeps its colour in every panel of the
 //! figure (colours go by the order in which series names first appear).
 
+pub mod map;
+
 use std::path::{Path, PathBuf};
 use std::sync::Once;
 

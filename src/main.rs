@@ -265,6 +265,8 @@ fn monitoring(args: MonitoringArgs) -> anyhow::Result<()> {
         );
         let (png, _) = mon::figure(&dir, &title, &results, &summaries, cfg.budget)?;
         eprintln!("drew {} and .svg", png.display());
+        let (png, _) = mon::episode_figure(&dir, &title, &maps)?;
+        eprintln!("drew {} and .svg", png.display());
         eprintln!(
             "wrote {}/trials.csv, curve.csv, summary.json and episode.json",
             dir.display()

@@ -832,6 +832,48 @@ pub fn figure(
     draw(&dir.join("monitoring"), title, &panels)
 }
 
+/// The arms the map of one episode shows, in this order, when they ran.
+pub const MAP_ARMS: [&str; 3] = ["NF-NP", "CF-NP", "CF-CP"];
+
+/// The map of one episode, `episode.png` and `.svg` in `dir`: the true field, then the
+/// final posterior mean of each arm of [`MAP_ARMS`] that ran (all arms if none of them
+/// did), with every robot's path, waypoints and samples, on one colour scale.
+pub fn episode_figure(
+    dir: &Path,
+    title: &str,
+    maps: &[EpisodeMap],
+) -> Result<(std::path::PathBuf, std::path::PathBuf), crate::figure::FigureError> {
+    use crate::figure::map::{FieldPanel, draw_fields};
+    let mut shown: Vec<&EpisodeMap> = MAP_ARMS
+        .iter()
+        .filter_map(|a| maps.iter().find(|m| m.arm == *a))
+        .collect();
+    if shown.is_empty() {
+        shown = maps.iter().collect();
+    }
+    let Some(first) = shown.first() else {
+        return Err(crate::figure::FigureError::Empty(dir.join("episode").display().to_string()));
+    };
+    let mut panels = vec![FieldPanel {
+        title: "true field".into(),
+        side: first.grid,
+        values: first.truth.clone(),
+        paths: Vec::new(),
+        samples: Vec::new(),
+    }];
+    for m in &shown {
+        panels.push(FieldPanel {
+            title: format!("{}: posterior mean", m.arm),
+            side: m.grid,
+            values: m.estimate.clone(),
+            paths: m.paths.clone(),
+            samples: m.samples.iter().map(|&(r, x, y, _)| (r, [x, y])).collect(),
+        });
+    }
+    let title = format!("{title}, trial {}", first.trial);
+    draw_fields(&dir.join("episode"), &title, "field value (standardized)", &panels)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -884,5 +926,28 @@ mod tests {
             assert_eq!(map.paths.len(), 3);
             assert_eq!(map.samples.len(), map.samples.iter().filter(|s| s.0 < 3).count());
         }
+    }
+
+    /// The map of one episode shows the truth and the three arms' estimates with their
+    /// paths; without maps there is nothing to draw, and that is an error.
+    #[test]
+    fn the_episode_map_is_drawn_from_the_maps_of_one_trial() {
+        let cfg = MonitoringConfig::synthetic(3);
+        let scorer = Scorer::new(&cfg);
+        let arms: Vec<MonArm> = ["CF-CP", "Lawnmower"].iter().map(|a| MonArm::parse(a).unwrap()).collect();
+        let (results, maps) = run_paired(&scorer, 5, 1, &arms, 0, false);
+        assert_eq!(results.len(), 2);
+        assert_eq!(maps.len(), 2, "one map per arm of trial 0");
+        let dir = std::env::temp_dir().join(format!("fedaif-episode-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (png, svg) = episode_figure(&dir, "t", &maps).unwrap();
+        let bytes = std::fs::read(&png).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+        let text = std::fs::read_to_string(&svg).unwrap();
+        // Only CF-CP of MAP_ARMS ran: the truth and its estimate, not the Lawnmower's.
+        assert!(text.contains("CF-CP: posterior mean") && text.contains("true field"));
+        assert!(!text.contains("Lawnmower"), "only the arms of MAP_ARMS that ran");
+        assert!(matches!(episode_figure(&dir, "t", &[]), Err(crate::figure::FigureError::Empty(_))));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

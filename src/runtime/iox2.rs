@@ -36,6 +36,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 
 use super::transport::{Addressee, Fill, Topic, Transport, TransportError};
@@ -230,6 +231,9 @@ pub fn cleanup_dead_nodes() -> Result<usize, TransportError> {
 type Pub = Publisher<ipc::Service, [u8], ()>;
 type Sub = Subscriber<ipc::Service, [u8], ()>;
 type Factory = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>;
+/// Written by a publisher's backpressure handler: the id of the subscriber port whose
+/// full buffer made it give up.
+type Stall = std::sync::Arc<std::sync::Mutex<Option<u128>>>;
 
 /// Open (or create) the publish-subscribe service `fedaif/<run>/<topic>`.
 fn pubsub(
@@ -259,7 +263,8 @@ fn pubsub(
 /// A publisher on `svc` with the given behaviour towards a subscriber that stops reading.
 /// Its samples hold `max_len` bytes (one preallocated segment), or grow from 256 bytes by
 /// powers of two when `None`.
-fn publisher(svc: &Factory, on_full: OnFull, max_len: Option<usize>) -> Result<Pub, TransportError> {
+fn publisher(svc: &Factory, on_full: OnFull, max_len: Option<usize>, stall: &Stall) -> Result<Pub, TransportError> {
+    let stall = stall.clone();
     let (len, strategy) = match max_len {
         Some(len) => (len.max(8), AllocationStrategy::Static),
         None => (256, AllocationStrategy::PowerOfTwo),
@@ -268,7 +273,13 @@ fn publisher(svc: &Factory, on_full: OnFull, max_len: Option<usize>) -> Result<P
         .initial_max_slice_len(len)
         .allocation_strategy(strategy)
         .set_backpressure_handler(move |i: &BackpressureInfo| match on_full {
-            OnFull::Fail if i.elapsed_time > DELIVERY_TIMEOUT => BackpressureAction::DiscardDataAndFail,
+            OnFull::Fail if i.elapsed_time > DELIVERY_TIMEOUT => {
+                // Remembered so that the failed publish can name the reader.
+                if let Ok(mut s) = stall.lock() {
+                    *s = Some(i.receiver_port_id);
+                }
+                BackpressureAction::DiscardDataAndFail
+            }
             OnFull::Skip if i.elapsed_time > SKIP_AFTER => BackpressureAction::DiscardData,
             _ => BackpressureAction::Retry,
         })
@@ -303,10 +314,19 @@ fn ports(
     blocks: &Factory,
     on_full: OnFull,
     sizing: Sizing,
+    stall: &Stall,
 ) -> Result<(Vec<(Topic, Pub)>, Vec<(Topic, Sub)>), TransportError> {
-    let block_publisher = |svc: &Factory| publisher(svc, on_full, sizing.max_block);
-    let control_publisher = |svc: &Factory| publisher(svc, on_full, sizing.max_control);
-    let subscriber = |svc: &Factory| svc.subscriber_builder().create().map_err(io("creating a subscriber"));
+    let block_publisher = |svc: &Factory| publisher(svc, on_full, sizing.max_block, stall);
+    let control_publisher = |svc: &Factory| publisher(svc, on_full, sizing.max_control, stall);
+    // Subscribers carry the endpoint's name, so that a publisher that finds one stalled
+    // can say whose it is.
+    let port = PortName::new(&role.bell()).map_err(io("port name"))?;
+    let subscriber = |svc: &Factory| {
+        svc.subscriber_builder()
+            .name(&port)
+            .create()
+            .map_err(io("creating a subscriber"))
+    };
     Ok(match role {
         // The world publishes blocks too: answers to repair requests from its archive.
         Role::World => (
@@ -351,6 +371,8 @@ pub struct Iox2 {
     own_bell: Option<usize>,
     /// Ids of this endpoint's publishers, whose samples it skips on receipt.
     own_publishers: Vec<iceoryx2::identifiers::UniquePublisherId>,
+    /// The subscriber port whose full buffer last made a publish fail.
+    stall: Stall,
 }
 
 impl std::fmt::Debug for Iox2 {
@@ -402,8 +424,9 @@ impl Iox2 {
         };
         let actions = service("actions", team, 1 + EXTRA_TAPS)?;
         let blocks = service("blocks", sizing.block_ports(), sizing.block_ports())?;
-        let (publishers, subscribers) = ports(role, &control, &actions, &blocks, on_full, sizing)?;
-        let publisher = |svc: &Factory| publisher(svc, on_full, sizing.max_control);
+        let stall = Stall::default();
+        let (publishers, subscribers) = ports(role, &control, &actions, &blocks, on_full, sizing, &stall)?;
+        let publisher = |svc: &Factory| publisher(svc, on_full, sizing.max_control, &stall);
         let bell_service = |who: &str| bell(&node, run, who, team, nodes);
         let control_publishers = match role {
             Role::World => control.iter().map(publisher).collect::<Result<Vec<_>, _>>()?,
@@ -447,6 +470,7 @@ impl Iox2 {
                 Role::Tap(_) => None,
             },
             own_publishers,
+            stall,
         })
     }
 
@@ -520,6 +544,64 @@ fn send_on(publisher: &Pub, len: usize, fill: &mut Fill<'_>) -> Result<(), Trans
 }
 
 impl Iox2 {
+    /// A failed publish that a full subscriber caused becomes [`TransportError::Stalled`],
+    /// naming that subscriber, its service and its process.
+    fn name_stall(&self, sent: Result<(), TransportError>) -> Result<(), TransportError> {
+        let stalled = self.stall.lock().ok().and_then(|mut s| s.take());
+        match (sent, stalled) {
+            (Err(TransportError::Iceoryx2 { .. }), Some(port)) => Err(self.stalled(port)),
+            (sent, _) => sent,
+        }
+    }
+
+    /// Who holds the subscriber port `port` of one of this endpoint's services.
+    fn stalled(&self, port: u128) -> TransportError {
+        let mut found = None;
+        for (_, svc) in &self.services {
+            svc.dynamic_config().list_subscribers(|d| {
+                if d.subscriber_id.value() == port {
+                    found = Some((svc.name().as_str().to_string(), d.subscriber_name.as_str().to_string(), d.node_id));
+                    return CallbackProgression::Stop;
+                }
+                CallbackProgression::Continue
+            });
+            if found.is_some() {
+                break;
+            }
+        }
+        let Some((service, name, node_id)) = found else {
+            return TransportError::Stalled {
+                service: "a fedaif service".into(),
+                subscriber: format!("subscriber port {port:#x}, which has since left"),
+            };
+        };
+        let mut node = None;
+        let _ = Node::<ipc::Service>::list(&config(), |state| {
+            if let NodeState::Alive(view) = &state {
+                if *view.id() == node_id {
+                    node = view
+                        .details()
+                        .as_ref()
+                        .map(|d| format!("node \"{}\" (pid {})", d.name().as_str(), d.process_id().value()));
+                    return CallbackProgression::Stop;
+                }
+            }
+            CallbackProgression::Continue
+        });
+        let port_name = if name.is_empty() {
+            "an unnamed subscriber (not a fedaif endpoint: an observer such as scripts/tap.py)".to_string()
+        } else {
+            format!("subscriber \"{name}\"")
+        };
+        TransportError::Stalled {
+            service,
+            subscriber: format!(
+                "{port_name} of {}",
+                node.unwrap_or_else(|| "a process that is no longer alive".into())
+            ),
+        }
+    }
+
     /// Send on `topic`, then ring the doorbell of every endpoint `k` (index into
     /// `bells`) subscribed to `topic` for which `ring(k)`. On [`Topic::Control`] the
     /// message goes to the robots `k − 1` for which `ring(k)`, each on its own stream.
@@ -536,7 +618,8 @@ impl Iox2 {
             }
             for i in 0..self.team {
                 if ring(1 + i) {
-                    send_on(&self.control_publishers[i], len, fill)?;
+                    let sent = send_on(&self.control_publishers[i], len, fill);
+                    self.name_stall(sent)?;
                     self.bells[1 + i].notify().map_err(io("ringing a doorbell"))?;
                 }
             }
@@ -548,7 +631,8 @@ impl Iox2 {
             .find(|(t, _)| *t == topic)
             .map(|(_, p)| p)
             .ok_or(TransportError::NotPublisher(topic))?;
-        send_on(publisher, len, fill)?;
+        let sent = send_on(publisher, len, fill);
+        self.name_stall(sent)?;
         // The endpoints subscribed to the topic: the world (0) and the robots (1..=team).
         let subscribed = match topic {
             Topic::Actions => 0..=0,
@@ -666,5 +750,38 @@ mod tests {
                 }
                 .footprint()
         );
+    }
+
+    /// A strict publisher that gives up on a reader that stopped says which reader it was.
+    #[test]
+    fn a_stalled_reader_is_named_in_the_error() {
+        let run = format!("stall{}", std::process::id());
+        let mut robot = Iox2::open(&run, Role::Robot(0), 1).expect("a robot opens");
+        let _tap = Iox2::open(&run, Role::Tap(2), 1).expect("a tap opens and never reads");
+        let mut sent = 0;
+        let err = loop {
+            let r = robot.publish(Topic::Blocks, 8, &mut |b: &mut [u8]| {
+                b.fill(0);
+                Ok(())
+            });
+            // The robot reads its own subscriber, so only the tap's buffer fills.
+            robot.poll(Duration::ZERO, &mut |_, _| {}).expect("poll");
+            match r {
+                Ok(()) => sent += 1,
+                Err(e) => break e,
+            }
+            assert!(sent <= BUFFER + 8, "never stalled after {sent} blocks");
+        };
+        assert_eq!(sent, BUFFER, "the tap's buffer holds {BUFFER}");
+        match &err {
+            TransportError::Stalled { service, subscriber } => {
+                assert_eq!(service, &format!("fedaif/{run}/blocks"));
+                assert!(subscriber.contains("\"tap2\""), "{subscriber}");
+                let pid = format!("pid {}", std::process::id());
+                assert!(subscriber.contains(&format!("fedaif-tap2-{run}")) && subscriber.contains(&pid), "{subscriber}");
+            }
+            other => panic!("not a stall: {other}"),
+        }
+        assert!(err.to_string().contains("stopped reading"), "{err}");
     }
 }

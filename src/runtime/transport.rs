@@ -35,6 +35,18 @@ pub enum TransportError {
         #[source]
         source: Box<dyn std::error::Error + Send + Sync>,
     },
+    /// A subscriber stopped reading: its buffer stayed full for the delivery timeout, and
+    /// a strict endpoint's publish failed rather than overwrite or drop the message.
+    #[error(
+        "{subscriber} stopped reading {service}: its buffer stayed full for 2 s, so this publish failed \
+         (a strict team drops nothing silently; stop or fix that reader, or run the team tolerant)"
+    )]
+    Stalled {
+        /// The service whose subscriber stalled (`fedaif/<run>/<topic>`).
+        service: String,
+        /// Who: the subscriber's port name and its node (name and pid), as far as known.
+        subscriber: String,
+    },
     /// This endpoint does not publish on the topic.
     #[error("this endpoint does not publish on {0:?}")]
     NotPublisher(Topic),
