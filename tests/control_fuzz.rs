@@ -20,7 +20,8 @@
 //! the first message that matches what they wait for, so a forged message that decodes
 //! and fits can change or stop the run: a forged `Act` (the world applies it as the
 //! robot's action), a forged `Step` (the robot takes it as the world's answer), a forged
-//! `Hello` (a strict world stops), a forged `Shutdown` (the robot leaves, the world then
+//! `Hello` (a strict world stopped, until Hellos had to prove the run's secret: now
+//! enforced by `forged_hello_changes_nothing`), a forged `Shutdown` (the robot leaves, the world then
 //! times out), a forged `RoundStart` of the robot's next round (it plays the round on it,
 //! then plays the real one as a second round, and the team wedges until a phase
 //! timeout). The general property over every mutation is
@@ -65,6 +66,8 @@ fn spec() -> &'static Spec {
             wait: Duration::from_millis(100),
         })
         .expect("a valid specification")
+        // A run's secret that the intruder does not know.
+        .with_secret(fedaif::runtime::secret::RunSecret::generate())
     })
 }
 
@@ -270,7 +273,8 @@ fn body() -> impl Strategy<Value = Body<RockSample>> {
             nonce,
             fingerprint,
             pid,
-            reserved: 0
+            reserved: 0,
+            mac: [0; 32],
         })),
         (any::<bool>(), cell()).prop_map(|(rejoin, state)| Body::Start(Start { rejoin, state })),
         (t.clone(), cell(), order()).prop_map(|(t, state, order)| Body::RoundStart(RoundStart { t, state, order })),
@@ -532,19 +536,28 @@ fn forged_step_changes_nothing() {
     assert_unchanged(vec![Injection::message(Target::Robot(1), &m)], 1);
 }
 
-/// A `Hello` from "robot 0" as round 1 starts (any fingerprint): a strict world stops
-/// the run (other settings, or a restart it does not admit).
+/// `Hello`s from "robot 0" as round 1 starts, without the run's secret: one with other
+/// settings, one with the team's own fingerprint (which a strict world once took as a
+/// restart it does not admit, and stopped), one signed with another run's key. The world
+/// refuses them all (it counts them) and the run is unchanged.
 #[test]
-#[ignore = "finding: one forged Hello on the Actions topic stops a strict team (the world returns a protocol error)"]
 fn forged_hello_changes_nothing() {
-    let hello = Hello {
+    let hello = |fingerprint| Hello {
         nonce: 1,
-        fingerprint: 2,
+        fingerprint,
         pid: 3,
         reserved: 0,
+        mac: [0; 32],
     };
-    let m = Msg::new(0, ROBOTS as u16, 0, Body::Hello(hello));
-    assert_unchanged(vec![Injection::message(Target::World, &m)], 1);
+    let mut other_key = hello(spec().fingerprint());
+    fedaif::runtime::secret::RunSecret::generate().sign_hello(0, &mut other_key);
+    let forged = [hello(2), hello(spec().fingerprint()), other_key];
+    let injections = forged
+        .iter()
+        .map(|h| Injection::message(Target::World, &Msg::new(0, ROBOTS as u16, 0, Body::Hello(*h))))
+        .collect();
+    let report = run(injections, 1).unwrap_or_else(|e| panic!("the forged Hellos changed the run: {e}"));
+    assert_eq!(report.unauthenticated_hellos, 3, "each is counted once");
 }
 
 /// A `Shutdown { last: true }` of round 0 to robot 1 as round 1 starts: the robot takes

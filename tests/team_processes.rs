@@ -975,3 +975,112 @@ fn start_team_usage_is_the_comment_block_only() {
     assert!(!text.contains("set -euo"), "{text}");
     assert!(!text.lines().any(|l| l.starts_with('#')), "{text}");
 }
+
+/// A process that does not know the run's secret says Hello as robot 1, with the team's
+/// own fingerprint (unsigned, and signed with another key), before the real robots
+/// start: the world answers none of them, counts each, and the team then runs exactly
+/// as the in-process run. The world and robots are started by hand, pointed at one
+/// secret file; nothing is left behind.
+#[test]
+fn a_hello_without_the_runs_secret_is_refused_and_counted() {
+    use fedaif::runtime::iox2::{Iox2, Role};
+    use fedaif::runtime::protocol::{Body, Hello, Message};
+    use fedaif::runtime::secret::RunSecret;
+    use fedaif::runtime::{Topic, Transport};
+    use fedaif::testbed::rocksample::RockSample;
+
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iox_files();
+    let run = format!("forged-hello-{}", std::process::id());
+    let dir = std::env::temp_dir().join(format!("fedaif-{run}"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let spec = common::rs_spec("CF-CP-exact", 3, 2);
+    let spec_file = dir.join("team.spec.json");
+    let file = serde_json::json!({
+        "testbed": "rocksample",
+        "spec": serde_json::from_str::<serde_json::Value>(&spec.to_json()).unwrap(),
+    });
+    std::fs::write(&spec_file, file.to_string()).unwrap();
+    let secret = dir.join("run.secret");
+    RunSecret::create(&secret).unwrap();
+    let json = dir.join("world.json");
+    let party = |role: &[&str]| {
+        let mut c = Command::new(exe());
+        c.args(role)
+            .args(["--run", &run, "--spec", spec_file.to_str().unwrap()])
+            .args(["--secret", secret.to_str().unwrap()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        c
+    };
+    let mut world = party(&["world"])
+        .args(["--json", json.to_str().unwrap()])
+        .spawn()
+        .unwrap();
+    // The forger: an endpoint of robot 1 (before robot 1 exists) saying Hello.
+    let forged = {
+        let mut forger = Iox2::open(&run, Role::Robot(1), 3).expect("the forger opens robot 1's endpoint");
+        let hello = |mac| Hello {
+            nonce: 99,
+            fingerprint: spec.fingerprint(),
+            pid: 4242,
+            reserved: 0,
+            mac,
+        };
+        let mut other_key = hello([0; 32]);
+        RunSecret::generate().sign_hello(1, &mut other_key);
+        let (mut sent, mut answers) = (0u64, 0usize);
+        let deadline = Instant::now() + Duration::from_millis(600);
+        while Instant::now() < deadline {
+            for h in [hello([0; 32]), other_key] {
+                let bytes = Message::<RockSample>::new(1, 3, 0, Body::Hello(h)).to_bytes();
+                forger
+                    .publish(Topic::Actions, bytes.len(), &mut |b| {
+                        b.copy_from_slice(&bytes);
+                        Ok(())
+                    })
+                    .unwrap();
+                sent += 1;
+            }
+            forger
+                .poll(Duration::from_millis(30), &mut |t, _| {
+                    answers += usize::from(t == Topic::Control)
+                })
+                .unwrap();
+        }
+        assert_eq!(answers, 0, "the world answered a Hello without the run's secret");
+        sent
+    };
+    let mut robots: Vec<_> = (0..3)
+        .map(|i| party(&["robot", "--id", &i.to_string()]).spawn().unwrap())
+        .collect();
+    let status = wait_with_deadline(&mut world, Duration::from_secs(60), "the world");
+    let mut err = String::new();
+    std::io::Read::read_to_string(world.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(status.success(), "{status}: {err}");
+    assert!(err.contains("refused a Hello as robot 1 (claiming pid 4242)"), "{err}");
+    for (i, r) in robots.iter_mut().enumerate() {
+        assert!(wait_with_deadline(r, Duration::from_secs(20), &format!("robot {i}")).success());
+    }
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    // Every forged Hello the world read is counted (a few sent as it stopped polling for
+    // Hellos may go unread), and no other message was refused.
+    let counted = report["unauthenticated_hellos"].as_u64().unwrap();
+    assert!(counted >= 2 && counted <= forged, "{counted} of {forged}");
+    assert_eq!(report["rejected_control"].as_u64(), Some(0));
+    let a = Arm::parse("CF-CP-exact", None).unwrap();
+    let episodes = report["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len(), 2);
+    for ep in episodes {
+        let m = run_trial_traced(
+            &RsConfig::new(7, 8, 3),
+            3,
+            ep["trial"].as_u64().unwrap(),
+            &a,
+            &mut |_| {},
+        );
+        assert_eq!(ep["reward"].as_f64().unwrap(), m.reward, "the run changed");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}

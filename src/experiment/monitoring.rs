@@ -852,7 +852,9 @@ pub fn episode_figure(
         shown = maps.iter().collect();
     }
     let Some(first) = shown.first() else {
-        return Err(crate::figure::FigureError::Empty(dir.join("episode").display().to_string()));
+        return Err(crate::figure::FigureError::Empty(
+            dir.join("episode").display().to_string(),
+        ));
     };
     let mut panels = vec![FieldPanel {
         title: "true field".into(),
@@ -934,7 +936,10 @@ mod tests {
     fn the_episode_map_is_drawn_from_the_maps_of_one_trial() {
         let cfg = MonitoringConfig::synthetic(3);
         let scorer = Scorer::new(&cfg);
-        let arms: Vec<MonArm> = ["CF-CP", "Lawnmower"].iter().map(|a| MonArm::parse(a).unwrap()).collect();
+        let arms: Vec<MonArm> = ["CF-CP", "Lawnmower"]
+            .iter()
+            .map(|a| MonArm::parse(a).unwrap())
+            .collect();
         let (results, maps) = run_paired(&scorer, 5, 1, &arms, 0, false);
         assert_eq!(results.len(), 2);
         assert_eq!(maps.len(), 2, "one map per arm of trial 0");
@@ -947,7 +952,10 @@ mod tests {
         // Only CF-CP of MAP_ARMS ran: the truth and its estimate, not the Lawnmower's.
         assert!(text.contains("CF-CP: posterior mean") && text.contains("true field"));
         assert!(!text.contains("Lawnmower"), "only the arms of MAP_ARMS that ran");
-        assert!(matches!(episode_figure(&dir, "t", &[]), Err(crate::figure::FigureError::Empty(_))));
+        assert!(matches!(
+            episode_figure(&dir, "t", &[]),
+            Err(crate::figure::FigureError::Empty(_))
+        ));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

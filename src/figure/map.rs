@@ -222,7 +222,10 @@ mod tests {
         let err = draw_fields(&dir.join("off"), "t", "v", &[off]).unwrap_err();
         assert!(err.to_string().contains("non-finite"), "{err}");
         assert!(!dir.join("short.png").exists() && !dir.join("nan.png").exists());
-        assert!(matches!(draw_fields(&dir.join("e"), "t", "v", &[]), Err(FigureError::Empty(_))));
+        assert!(matches!(
+            draw_fields(&dir.join("e"), "t", "v", &[]),
+            Err(FigureError::Empty(_))
+        ));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -31,12 +31,12 @@
 
 use std::time::{Duration, Instant};
 
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
-use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 
 use super::transport::{Addressee, Fill, Topic, Transport, TransportError};
@@ -560,7 +560,11 @@ impl Iox2 {
         for (_, svc) in &self.services {
             svc.dynamic_config().list_subscribers(|d| {
                 if d.subscriber_id.value() == port {
-                    found = Some((svc.name().as_str().to_string(), d.subscriber_name.as_str().to_string(), d.node_id));
+                    found = Some((
+                        svc.name().as_str().to_string(),
+                        d.subscriber_name.as_str().to_string(),
+                        d.node_id,
+                    ));
                     return CallbackProgression::Stop;
                 }
                 CallbackProgression::Continue
@@ -778,7 +782,10 @@ mod tests {
                 assert_eq!(service, &format!("fedaif/{run}/blocks"));
                 assert!(subscriber.contains("\"tap2\""), "{subscriber}");
                 let pid = format!("pid {}", std::process::id());
-                assert!(subscriber.contains(&format!("fedaif-tap2-{run}")) && subscriber.contains(&pid), "{subscriber}");
+                assert!(
+                    subscriber.contains(&format!("fedaif-tap2-{run}")) && subscriber.contains(&pid),
+                    "{subscriber}"
+                );
             }
             other => panic!("not a stall: {other}"),
         }

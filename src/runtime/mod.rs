@@ -16,6 +16,7 @@ pub mod iox2;
 pub mod launcher;
 pub mod protocol;
 pub mod robot;
+pub mod secret;
 pub mod spec;
 pub mod transport;
 pub mod world;

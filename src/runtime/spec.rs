@@ -69,6 +69,8 @@ pub struct TeamSpec<T: Testbed> {
     arm: Arm,
     robots: usize,
     rounds: u32,
+    /// The run's secret (not part of the serialization or the fingerprint).
+    secret: super::secret::RunSecret,
 }
 
 impl<T: Testbed> TeamSpec<T> {
@@ -135,6 +137,7 @@ impl<T: Testbed> TeamSpec<T> {
             arm,
             robots,
             rounds,
+            secret: Default::default(),
         })
     }
 
@@ -263,6 +266,18 @@ impl<T: Testbed> TeamSpec<T> {
     /// The episode of global round `round`.
     pub fn episode_of(&self, round: u32) -> u64 {
         u64::from(round / self.rounds.max(1))
+    }
+
+    /// This specification with the run's secret `secret` (which Hellos prove; the
+    /// default, for in-process teams, is the all-zero key).
+    pub fn with_secret(mut self, secret: super::secret::RunSecret) -> Self {
+        self.secret = secret;
+        self
+    }
+
+    /// The run's secret.
+    pub fn secret(&self) -> &super::secret::RunSecret {
+        &self.secret
     }
 
     /// A fingerprint of everything the parties must agree on: FNV-1a over the testbed's

@@ -341,6 +341,12 @@ pub struct WorldArgs {
     #[command(flatten)]
     /// Outputs.
     pub out: OutputArgs,
+    /// The run's secret, which every process of the team must know (a file of 64
+    /// hexadecimal digits, mode 0600; created when missing). Default:
+    /// `fedaif-run-<run>.secret` in the temporary directory, so processes started by
+    /// hand with the same --run share it. `fedaif team` passes its own.
+    #[arg(long)]
+    pub secret: Option<PathBuf>,
     /// End after the episode during which this many seconds have passed (soak runs).
     #[arg(long, allow_hyphen_values = true)]
     pub stop_after: Option<f64>,
@@ -362,6 +368,12 @@ pub struct RobotArgs {
     #[command(flatten)]
     /// The team.
     pub team: TeamArgs,
+    /// The run's secret, which every process of the team must know (a file of 64
+    /// hexadecimal digits, mode 0600; created when missing). Default:
+    /// `fedaif-run-<run>.secret` in the temporary directory, so processes started by
+    /// hand with the same --run share it. `fedaif team` passes its own.
+    #[arg(long)]
+    pub secret: Option<PathBuf>,
     #[command(flatten)]
     /// Faults injected into the blocks this robot receives.
     pub faults: FaultArgs,
@@ -406,6 +418,15 @@ pub struct SoakArgs {
     /// Run identifier (default: from the launcher's pid and the clock).
     #[arg(long)]
     pub run: Option<String>,
+}
+
+/// The run's secret for a world or robot process: from `--secret FILE`, or the default
+/// file of run `run`; created when missing.
+pub(super) fn run_secret(file: &Option<PathBuf>, run: &str) -> Result<crate::runtime::secret::RunSecret> {
+    let path = file
+        .clone()
+        .unwrap_or_else(|| std::env::temp_dir().join(format!("fedaif-run-{run}.secret")));
+    Ok(crate::runtime::secret::RunSecret::read_or_create(&path)?)
 }
 
 pub(super) fn check_run_id(run: &str) -> Result<()> {

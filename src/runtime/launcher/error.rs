@@ -48,6 +48,9 @@ pub enum LaunchError {
     /// The run failed.
     #[error(transparent)]
     Run(#[from] RuntimeError),
+    /// The run's secret file could not be made or read.
+    #[error(transparent)]
+    Secret(#[from] crate::runtime::secret::SecretError),
     /// A file could not be read or written.
     #[error("{what} {}: {source}", path.display())]
     File {

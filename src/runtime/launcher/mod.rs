@@ -45,6 +45,7 @@ pub fn world_main(args: &WorldArgs) -> Result<()> {
 
 fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> Result<()> {
     args.out.prepare()?;
+    let spec = spec.with_secret(args::run_secret(&args.secret, &args.run)?);
     let outcome = clean_earlier_runs(CLEANUP_LIMIT, &std::sync::atomic::AtomicBool::new(false));
     super::cleanup::report("fedaif world", &outcome);
     let stop_after = match args.stop_after {
@@ -245,6 +246,7 @@ fn robot_for<T: Testbed>(args: &RobotArgs, spec: TeamSpec<T>) -> Result<()> {
             last: spec.robots() - 1,
         });
     }
+    let spec = spec.with_secret(args::run_secret(&args.secret, &args.run)?);
     let faults = args.faults.config(&spec, args.id)?;
     let t = Iox2::open_sized(&args.run, Role::Robot(args.id), sizing(&spec), on_full(&spec)).map_err(|source| {
         LaunchError::Transport {

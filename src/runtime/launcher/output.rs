@@ -120,8 +120,8 @@ pub fn print_report<T: Testbed>(
     )?;
     writeln!(
         out,
-        "  rejected: {} blocks, {} control messages (dropped, no belief changed)",
-        r.rejected_blocks, r.rejected_control
+        "  rejected: {} blocks, {} control messages (dropped, no belief changed), {} Hellos without the run's secret (nobody admitted)",
+        r.rejected_blocks, r.rejected_control, r.unauthenticated_hellos
     )?;
     for (cause, n) in &r.rejected_by_cause {
         writeln!(out, "    {cause}: {n}")?;
@@ -261,6 +261,7 @@ pub(super) fn write_json<T: Testbed>(path: &Path, spec: &TeamSpec<T>, r: &WorldR
         "seed": spec.seed(), "trial": spec.trial(), "robots": spec.robots(), "arm": spec.arm().name,
         "rejected_blocks": r.rejected_blocks, "rejected_by_cause": r.rejected_by_cause,
         "rejected_control": r.rejected_control,
+        "unauthenticated_hellos": r.unauthenticated_hellos,
         "tolerant": spec.tolerant(),
         "rounds": r.rounds,
         "resilience": {

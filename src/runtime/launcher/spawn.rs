@@ -165,8 +165,11 @@ struct Team {
     exe: PathBuf,
     run: String,
     spec_path: PathBuf,
+    /// The run's secret, created by the launcher for its children (mode 0600).
+    secret_path: PathBuf,
     fault_args: Vec<String>,
     _remove_spec: RemoveOnDrop,
+    _remove_secret: RemoveOnDrop,
 }
 
 impl Team {
@@ -187,10 +190,18 @@ impl Team {
         };
         let text = serde_json::to_string(&file).expect("a specification file serializes");
         std::fs::write(&spec_path, text).map_err(LaunchError::file("writing the team specification", &spec_path))?;
+        let remove_spec = RemoveOnDrop(spec_path.clone());
+        // The secret goes to the children in a file only this user can read, never on a
+        // command line; it is removed with the specification.
+        let secret_path = std::env::temp_dir().join(format!("fedaif-{}-{run}.secret", std::process::id()));
+        let _ = std::fs::remove_file(&secret_path);
+        crate::runtime::secret::RunSecret::create(&secret_path)?;
         Ok(Self {
             exe,
             run,
-            _remove_spec: RemoveOnDrop(spec_path.clone()),
+            _remove_spec: remove_spec,
+            _remove_secret: RemoveOnDrop(secret_path.clone()),
+            secret_path,
             spec_path,
             fault_args: faults.to_args(),
         })
@@ -220,6 +231,8 @@ impl Team {
             .arg(i.to_string())
             .arg("--spec")
             .arg(&self.spec_path)
+            .arg("--secret")
+            .arg(&self.secret_path)
             .args(&self.fault_args);
         self.spawn(format!("robot {i}"), cmd)
     }
@@ -232,7 +245,9 @@ impl Team {
             .arg("--run")
             .arg(&self.run)
             .arg("--spec")
-            .arg(&self.spec_path);
+            .arg(&self.spec_path)
+            .arg("--secret")
+            .arg(&self.secret_path);
         if let Some(j) = &out.json {
             world.arg("--json").arg(j);
         }
@@ -357,9 +372,9 @@ fn supervise(team: &Team, parties: &mut [Party], stop: &AtomicBool, soaker: &mut
     }
 }
 
-/// Remove the specification files of launchers that are no longer running (killed
-/// before they could remove their own): `fedaif-<pid>-<run>.spec.json` in the temporary
-/// directory, whose `<pid>` has no process. A live launcher's file is never touched.
+/// Remove the specification and secret files of launchers that are no longer running
+/// (killed before they could remove their own): `fedaif-<pid>-<run>.spec.json` and
+/// `fedaif-<pid>-<run>.secret` in the temporary directory, whose `<pid>` has no process. A live launcher's file is never touched.
 fn remove_stale_spec_files() {
     let Ok(entries) = std::fs::read_dir(std::env::temp_dir()) else {
         return;
@@ -369,7 +384,7 @@ fn remove_stale_spec_files() {
         let Some(rest) = name.to_str().and_then(|n| n.strip_prefix("fedaif-")) else {
             continue;
         };
-        if !rest.ends_with(".spec.json") {
+        if !rest.ends_with(".spec.json") && !rest.ends_with(".secret") {
             continue;
         }
         let Some(pid) = rest.split('-').next().and_then(|p| p.parse::<u32>().ok()) else {

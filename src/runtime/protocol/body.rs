@@ -5,7 +5,7 @@
 //!
 //! | kind | body |
 //! |---|---|
-//! | Hello | `nonce u64`, `fingerprint u64` (of the team specification), `pid u32`, `0u32` |
+//! | Hello | `nonce u64`, `fingerprint u64` (of the team specification), `pid u32`, `0u32`, `mac [u8; 32]` (keyed hash under the run's secret) |
 //! | Start | `rejoin u8` (0/1), `0u8`, `state_len u16`, the robot's state |
 //! | RoundStart | `t u32` (first step), `order_len u16`, `state_len u16`, the state, then `order_len` robot ids `u16` (distinct, on the team) |
 //! | Act | `t u32`, `len u16`, `0u16`, the action |
@@ -92,6 +92,10 @@ pub struct Hello {
     pub pid: u32,
     /// Zero.
     pub reserved: u32,
+    /// Keyed BLAKE3 hash, under the run's secret, of the robot id and the fields above
+    /// ([`crate::runtime::secret::RunSecret::sign_hello`]): the world admits no Hello
+    /// without it.
+    pub mac: [u8; 32],
 }
 
 /// The world admits a robot.

@@ -138,17 +138,15 @@ impl<T: Testbed> Robot<'_, T> {
         let started = Instant::now();
         // Tells this admission from an earlier one of the same robot (a restart).
         let nonce = monotonic_ns() ^ u64::from(std::process::id()) << 48;
-        let hello = Message::<T>::new(
-            id,
-            team,
-            0,
-            Body::Hello(Hello {
-                nonce,
-                fingerprint: self.spec.fingerprint(),
-                pid: std::process::id(),
-                reserved: 0,
-            }),
-        );
+        let mut hello = Hello {
+            nonce,
+            fingerprint: self.spec.fingerprint(),
+            pid: std::process::id(),
+            reserved: 0,
+            mac: [0; 32],
+        };
+        self.spec.secret().sign_hello(id, &mut hello);
+        let hello = Message::<T>::new(id, team, 0, Body::Hello(hello));
         let (round, start_rejoin) = loop {
             send_ctl(t, &hello)?;
             let inbox = &mut self.inbox;

@@ -121,6 +121,9 @@ fn handshake<T: Testbed>(
                 let Body::Hello(hello) = msg.body else {
                     unreachable!("kind checked")
                 };
+                if !sv.authentic(r, &hello) {
+                    continue;
+                }
                 if hello.fingerprint != spec.fingerprint() {
                     return Err(other_settings(r));
                 }
@@ -191,6 +194,7 @@ pub fn run_world_watched<T: Testbed>(
         res: Default::default(),
         running: false,
         episode: 0,
+        unauthenticated_hellos: 0,
     };
     handshake(&mut sv, t, &Referee::<T>::new(spec.config(), spec.seed(), spec.trial()))?;
     sv.running = true;
@@ -255,6 +259,7 @@ pub fn run_world_watched<T: Testbed>(
         rejected_blocks: sv.w.rejected_blocks,
         rejected_by_cause: sv.w.rejected_by_cause,
         rejected_control: sv.w.rejected_control,
+        unauthenticated_hellos: sv.unauthenticated_hellos,
         hist: sv.w.hist,
         elapsed: began.elapsed(),
         resilience: res,

@@ -95,6 +95,8 @@ pub struct WorldReport {
     pub rejected_by_cause: BTreeMap<String, u64>,
     /// Control messages that failed validation.
     pub rejected_control: u64,
+    /// Hellos refused for not proving the run's secret (nobody was admitted by them).
+    pub unauthenticated_hellos: u64,
     /// Latency and size histograms.
     pub hist: Histograms,
     /// Wall-clock duration of the run after the handshake.

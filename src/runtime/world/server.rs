@@ -6,7 +6,9 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use super::super::protocol::{Body, Kind, Manifest, Message, RobotCounters, RoundStart, Start, Step, monotonic_ns};
+use super::super::protocol::{
+    Body, Hello, Kind, Manifest, Message, RobotCounters, RoundStart, Start, Step, monotonic_ns,
+};
 use super::super::transport::{Addressee, Topic, Transport};
 use super::super::{RuntimeError, TeamSpec};
 use super::report::Resilience;
@@ -44,6 +46,8 @@ pub(super) struct Server<'s, T: Testbed> {
     pub running: bool,
     /// The current episode.
     pub episode: u64,
+    /// Hellos refused for not proving the run's secret.
+    pub unauthenticated_hellos: u64,
 }
 
 pub(super) fn other_settings(r: u16) -> RuntimeError {
@@ -84,6 +88,23 @@ impl<T: Testbed> Server<'_, T> {
         }
     }
 
+    /// Whether robot `r`'s Hello proves the run's secret; one that does not is counted
+    /// and refused (a warning names the pid it claims, once per run).
+    pub fn authentic(&mut self, r: u16, hello: &Hello) -> bool {
+        if self.spec.secret().verify_hello(r, hello) {
+            return true;
+        }
+        self.unauthenticated_hellos += 1;
+        if self.unauthenticated_hellos == 1 {
+            tracing::warn!(
+                "refused a Hello as robot {r} (claiming pid {}) that does not prove the run's secret; \
+                 later ones are only counted",
+                hello.pid
+            );
+        }
+        false
+    }
+
     /// Poll, then handle Hellos of restarted robots and answer repeated requests.
     pub fn pump(&mut self, t: &mut dyn Transport, timeout: Duration) -> Result<(), RuntimeError> {
         let w = &mut self.w;
@@ -96,6 +117,9 @@ impl<T: Testbed> Server<'_, T> {
                 let Body::Hello(hello) = msg.body else {
                     unreachable!("kind checked")
                 };
+                if !self.authentic(r, &hello) {
+                    continue;
+                }
                 if hello.fingerprint != self.spec.fingerprint() {
                     return Err(other_settings(r));
                 }
