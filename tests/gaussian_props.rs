@@ -252,6 +252,28 @@ proptest! {
         prop_assert!(rel_err(diff, mi) <= TOL, "log-det difference {diff} vs {mi}");
     }
 
+    /// The batched gains of many plans (one forward substitution over all their
+    /// samples, panels of 8 columns) are the per-plan gains bit for bit, and agree with
+    /// the explicit-inverse formula at 1e-12; empty plans and plans with more samples
+    /// than features included. Sizes up to 20 features so panels and remainders vary.
+    #[test]
+    fn batched_gains_are_the_per_plan_gains((m, sigma, c, seed) in (1usize..=20, 0.1f64..=1.0, 0.2f64..=2.0, any::<u64>()),
+                                            sizes in prop::collection::vec(0usize..=24, 0..=12)) {
+        let mut s = setup(m, sigma, c, seed);
+        let plans: Vec<GaussianPlan> = sizes.iter().map(|&k| GaussianPlan::new(random_features(&mut s.rng, m, k))).collect();
+        let refs: Vec<&GaussianPlan> = plans.iter().collect();
+        let post = s.g.prepare(&s.eta).unwrap();
+        let batched = post.gains(&refs);
+        prop_assert_eq!(batched.len(), plans.len());
+        let lam_inv = s.lam.clone().try_inverse().unwrap();
+        for (plan, b) in plans.iter().zip(&batched) {
+            let single = post.gain(plan);
+            prop_assert_eq!(b.to_bits(), single.to_bits(), "batched {} vs per-plan {}", b, single);
+            let explicit = explicit_mi(&lam_inv, &rows_matrix(m, &plan.features), sigma);
+            prop_assert!(rel_err(*b, explicit) <= TOL, "batched {b} vs explicit {explicit}");
+        }
+    }
+
     /// KL(p‖p) = 0, KL ≥ 0, and KL equals the explicit-inverse formula.
     #[test]
     fn kl_matches_explicit((m, sigma, c, seed) in params(), c2 in 0.2f64..=2.0) {

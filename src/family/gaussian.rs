@@ -105,6 +105,8 @@ pub enum DetForm {
 #[derive(Debug, Clone)]
 pub struct GaussianPosterior {
     chol: Cholesky<f64, Dyn>,
+    /// `L` row-major, for [`forward_substitute`].
+    rows: Vec<f64>,
     mean: DVector<f64>,
     inv_noise_var: f64,
 }
@@ -225,6 +227,7 @@ impl Gaussian {
         let chol = self.factor(eta)?;
         let mean = chol.solve(&self.info_vector(eta));
         Some(GaussianPosterior {
+            rows: factor_rows(&chol),
             chol,
             mean,
             inv_noise_var: self.inv_noise_var(),
@@ -405,6 +408,46 @@ impl GaussianPosterior {
         )
     }
 
+    /// [`Self::gain`] of many plans at once, bit for bit: every plan's feature vectors
+    /// are whitened together in one `m × N` forward substitution ([`forward_substitute`],
+    /// the operations of the per-plan solve in the same order on every entry, `PANEL`
+    /// columns at a time), then each plan's `k × k` determinant is formed from its own
+    /// columns as in [`Self::gain`]. Plans with more samples than features take the
+    /// per-plan path ([`DetForm::Auto`] picks the `m × m` form for them).
+    ///
+    /// # Panics
+    /// If a feature vector does not have length `m`.
+    pub fn gains(&self, plans: &[&GaussianPlan]) -> Vec<f64> {
+        let m = self.features();
+        let batched = |p: &&&GaussianPlan| !p.is_empty() && p.len() <= m;
+        let total: usize = plans.iter().filter(batched).map(|p| p.len()).sum();
+        let mut cols = DMatrix::zeros(m, total);
+        let mut c = 0;
+        for p in plans.iter().filter(batched) {
+            for phi in &p.features {
+                assert_eq!(phi.len(), m, "feature vectors must have length m = {m}");
+                cols.column_mut(c).copy_from_slice(phi);
+                c += 1;
+            }
+        }
+        forward_substitute(&self.rows, m, &mut cols);
+        let mut c = 0;
+        plans
+            .iter()
+            .map(|p| {
+                if p.is_empty() {
+                    0.0
+                } else if p.len() > m {
+                    self.gain(p)
+                } else {
+                    let b = cols.columns(c, p.len());
+                    c += p.len();
+                    det_gain(b.tr_mul(&b) * self.inv_noise_var)
+                }
+            })
+            .collect()
+    }
+
     /// [`Self::gain`] for feature vectors given as slices.
     ///
     /// # Panics
@@ -464,6 +507,7 @@ impl GaussianPosterior {
             }
         }
         GaussianPosterior {
+            rows: factor_rows(&chol),
             chol,
             mean: self.mean.clone(),
             inv_noise_var: self.inv_noise_var,
@@ -513,7 +557,7 @@ fn gain_factored(chol: &Cholesky<f64, Dyn>, cols: &DMatrix<f64>, w: f64, form: D
         DetForm::Samples => true,
         DetForm::Features => false,
     };
-    let mut inner = if use_samples {
+    let inner = if use_samples {
         // B = L⁻¹Φᵀ (m×k); I_k + w BᵀB.
         let mut b = cols.clone();
         l.solve_lower_triangular_unchecked_mut(&mut b);
@@ -526,6 +570,11 @@ fn gain_factored(chol: &Cholesky<f64, Dyn>, cols: &DMatrix<f64>, w: f64, form: D
         l.solve_lower_triangular_unchecked_mut(&mut c);
         c * w
     };
+    det_gain(inner)
+}
+
+/// `½ ln det(I + inner)`, `NaN` if it is not positive definite.
+fn det_gain(mut inner: DMatrix<f64>) -> f64 {
     let n = inner.nrows();
     for i in 0..n {
         inner[(i, i)] += 1.0;
@@ -534,6 +583,54 @@ fn gain_factored(chol: &Cholesky<f64, Dyn>, cols: &DMatrix<f64>, w: f64, form: D
         Some(c) => 0.5 * c.ln_determinant(),
         None => f64::NAN,
     }
+}
+
+/// Columns solved together by [`forward_substitute`].
+const PANEL: usize = 8;
+
+/// `X ← L⁻¹X` for the lower-triangular `L` given by its rows (`rows[j·m + i] = L_ij`,
+/// `i ≤ j`; the rest is not read). Every entry sees the operations of nalgebra's
+/// `solve_lower_triangular_unchecked_mut` in the same order,
+/// `x_j = (b_j − x_0 L_j0 − x_1 L_j1 − … − x_{j−1} L_{j,j−1}) / L_jj`, so the result is
+/// the same bits; the columns go through in panels of [`PANEL`], row-major, so that the
+/// inner loop runs over the panel's columns with `L_ji` fixed (vector registers).
+fn forward_substitute(rows: &[f64], m: usize, x: &mut DMatrix<f64>) {
+    debug_assert_eq!((rows.len(), x.nrows()), (m * m, m));
+    let mut xt = vec![0.0; m * PANEL];
+    for panel in x.as_mut_slice().chunks_mut(m * PANEL) {
+        let width = panel.len() / m;
+        xt.iter_mut().for_each(|v| *v = 0.0);
+        for (p, col) in panel.chunks_exact(m).enumerate() {
+            for (i, v) in col.iter().enumerate() {
+                xt[i * PANEL + p] = *v;
+            }
+        }
+        for (j, row) in rows.chunks_exact(m).enumerate() {
+            let (done, rest) = xt.split_at_mut(j * PANEL);
+            let target = &mut rest[..PANEL];
+            let mut acc = [0.0; PANEL];
+            acc.copy_from_slice(target);
+            for (xi, &lji) in done.chunks_exact(PANEL).zip(&row[..j]) {
+                for p in 0..PANEL {
+                    acc[p] -= xi[p] * lji;
+                }
+            }
+            let d = row[j];
+            for p in 0..PANEL {
+                target[p] = acc[p] / d;
+            }
+        }
+        for (p, col) in panel.chunks_exact_mut(m).enumerate().take(width) {
+            for (i, v) in col.iter_mut().enumerate() {
+                *v = xt[i * PANEL + p];
+            }
+        }
+    }
+}
+
+/// The rows of the lower-triangular factor, `rows[j·m + i] = L_ij` (row-major).
+fn factor_rows(chol: &Cholesky<f64, Dyn>) -> Vec<f64> {
+    chol.l_dirty().transpose().as_slice().to_vec()
 }
 
 impl ConjugateFamily for Gaussian {

@@ -90,7 +90,8 @@ impl Coordinated for Gaussian {
         Epistemic::Mean(self.mean_increment(eta_g, plan))
     }
 
-    /// Factor the anticipated precision once, then evaluate every candidate against it.
+    /// Factor the anticipated precision once, then evaluate every candidate against it,
+    /// all candidates' samples whitened in one batched solve ([`crate::family::GaussianPosterior::gains`]).
     fn coordinated_gains(
         &self,
         _eta_g: &[f64],
@@ -100,7 +101,7 @@ impl Coordinated for Gaussian {
         _mode: EpistemicMode,
     ) -> Vec<f64> {
         match self.prepare(eta_tilde) {
-            Some(post) => plans.iter().map(|p| post.gain(p)).collect(),
+            Some(post) => post.gains(plans),
             None => vec![f64::NAN; plans.len()],
         }
     }
