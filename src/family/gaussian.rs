@@ -27,6 +27,9 @@
 //! [`Gaussian::predictive`], which return `false`/`Err`/`None` on improper input.
 //! Information-theoretic methods return `NaN` rather than panicking when handed a
 //! non-positive-definite precision. Feature vectors must have length `m`.
+use std::cell::RefCell;
+use std::rc::Rc;
+
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn, SymmetricEigen};
 use thiserror::Error;
 
@@ -42,6 +45,18 @@ pub const PSD_TOLERANCE: f64 = 1e-9;
 /// eigenvalue by at most `‖E‖₂ ≤ ‖E‖_F ≤ s · 2⁻²⁴ · max |entry|`, so the check accepts the
 /// f32 rounding of every semidefinite increment, low-rank ones (a leg of samples) included.
 pub const F32_ROUNDING: f64 = 1.0 / 16_777_216.0;
+
+/// How many prepared beliefs [`Gaussian::prepared`] keeps per thread: the shared belief
+/// of the round and the anticipated belief of the robot planning.
+const MEMO_SIZE: usize = 2;
+
+/// A memo entry: σ's bits, the natural parameter, and its prepared belief.
+type MemoEntry = (u64, Vec<f64>, Rc<GaussianPosterior>);
+
+thread_local! {
+    /// The beliefs [`Gaussian::prepared`] prepared last on this thread, oldest first.
+    static PREPARED: RefCell<Vec<MemoEntry>> = const { RefCell::new(Vec::new()) };
+}
 
 /// Why a [`Gaussian`] family could not be built.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -232,6 +247,34 @@ impl Gaussian {
             mean,
             inv_noise_var: self.inv_noise_var(),
         })
+    }
+
+    /// [`Self::prepare`] through a per-thread memo of the last [`MEMO_SIZE`] beliefs
+    /// prepared, keyed by the bits of `eta` and σ: a round of sequential commitment
+    /// factors the shared belief once for the first robot's gains and every robot's
+    /// mean increment, instead of once per use. The result is the same bits as
+    /// [`Self::prepare`].
+    pub(crate) fn prepared(&self, eta: &[f64]) -> Option<Rc<GaussianPosterior>> {
+        let sigma = self.sigma.to_bits();
+        let same = |k: &[f64]| k.len() == eta.len() && k.iter().zip(eta).all(|(a, b)| a.to_bits() == b.to_bits());
+        let hit = PREPARED.with_borrow_mut(|memo| {
+            let at = memo.iter().position(|(s, k, _)| *s == sigma && same(k))?;
+            let entry = memo.remove(at);
+            let post = Rc::clone(&entry.2);
+            memo.push(entry);
+            Some(post)
+        });
+        if hit.is_some() {
+            return hit;
+        }
+        let post = Rc::new(self.prepare(eta)?);
+        PREPARED.with_borrow_mut(|memo| {
+            if memo.len() == MEMO_SIZE {
+                memo.remove(0);
+            }
+            memo.push((sigma, eta.to_vec(), Rc::clone(&post)));
+        });
+        Some(post)
     }
 
     /// Evidence increment `(Σ φ y, Σ φ φᵀ) / σ²` of observations `(φ(x), y)`; exact-zero
@@ -741,8 +784,9 @@ impl ConjugateFamily for Gaussian {
     /// `(Σ φ (φᵀμ), Σ φ φᵀ) / σ²` (Definition 4). If `eta` is not proper the mean is
     /// undefined and only the precision block (which does not depend on `eta`) is returned.
     fn mean_increment(&self, eta: &[f64], plan: &GaussianPlan) -> SparseVec {
-        match self.mean(eta) {
-            Some(mu) => {
+        match self.prepared(eta) {
+            Some(post) => {
+                let mu = post.mean();
                 let yhat: Vec<f64> = plan
                     .features
                     .iter()

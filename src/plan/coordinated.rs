@@ -100,7 +100,7 @@ impl Coordinated for Gaussian {
         _received: &[&Epistemic<Self::Plan>],
         _mode: EpistemicMode,
     ) -> Vec<f64> {
-        match self.prepare(eta_tilde) {
+        match self.prepared(eta_tilde) {
             Some(post) => post.gains(plans),
             None => vec![f64::NAN; plans.len()],
         }
