@@ -452,9 +452,8 @@ impl GaussianPosterior {
     }
 
     /// [`Self::gain`] of many plans at once, bit for bit: every plan's feature vectors
-    /// are whitened together in one `m × N` forward substitution ([`forward_substitute`],
-    /// the operations of the per-plan solve in the same order on every entry, `PANEL`
-    /// columns at a time), then each plan's `k × k` determinant is formed from its own
+    /// are whitened together in one `m × N` forward substitution (the operations of the
+    /// per-plan solve in the same order on every entry, eight columns at a time), then each plan's `k × k` determinant is formed from its own
     /// columns as in [`Self::gain`]. Plans with more samples than features take the
     /// per-plan path ([`DetForm::Auto`] picks the `m × m` form for them).
     ///
