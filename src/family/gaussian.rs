@@ -27,6 +27,9 @@
 //! [`Gaussian::predictive`], which return `false`/`Err`/`None` on improper input.
 //! Information-theoretic methods return `NaN` rather than panicking when handed a
 //! non-positive-definite precision. Feature vectors must have length `m`.
+use std::cell::RefCell;
+use std::rc::Rc;
+
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn, SymmetricEigen};
 use thiserror::Error;
 
@@ -42,6 +45,18 @@ pub const PSD_TOLERANCE: f64 = 1e-9;
 /// eigenvalue by at most `‖E‖₂ ≤ ‖E‖_F ≤ s · 2⁻²⁴ · max |entry|`, so the check accepts the
 /// f32 rounding of every semidefinite increment, low-rank ones (a leg of samples) included.
 pub const F32_ROUNDING: f64 = 1.0 / 16_777_216.0;
+
+/// How many prepared beliefs [`Gaussian::prepared`] keeps per thread: the shared belief
+/// of the round and the anticipated belief of the robot planning.
+const MEMO_SIZE: usize = 2;
+
+/// A memo entry: σ's bits, the natural parameter, and its prepared belief.
+type MemoEntry = (u64, Vec<f64>, Rc<GaussianPosterior>);
+
+thread_local! {
+    /// The beliefs [`Gaussian::prepared`] prepared last on this thread, oldest first.
+    static PREPARED: RefCell<Vec<MemoEntry>> = const { RefCell::new(Vec::new()) };
+}
 
 /// Why a [`Gaussian`] family could not be built.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -105,6 +120,8 @@ pub enum DetForm {
 #[derive(Debug, Clone)]
 pub struct GaussianPosterior {
     chol: Cholesky<f64, Dyn>,
+    /// `L` row-major, for [`forward_substitute`].
+    rows: Vec<f64>,
     mean: DVector<f64>,
     inv_noise_var: f64,
 }
@@ -225,10 +242,39 @@ impl Gaussian {
         let chol = self.factor(eta)?;
         let mean = chol.solve(&self.info_vector(eta));
         Some(GaussianPosterior {
+            rows: factor_rows(&chol),
             chol,
             mean,
             inv_noise_var: self.inv_noise_var(),
         })
+    }
+
+    /// [`Self::prepare`] through a per-thread memo of the last [`MEMO_SIZE`] beliefs
+    /// prepared, keyed by the bits of `eta` and σ: a round of sequential commitment
+    /// factors the shared belief once for the first robot's gains and every robot's
+    /// mean increment, instead of once per use. The result is the same bits as
+    /// [`Self::prepare`].
+    pub(crate) fn prepared(&self, eta: &[f64]) -> Option<Rc<GaussianPosterior>> {
+        let sigma = self.sigma.to_bits();
+        let same = |k: &[f64]| k.len() == eta.len() && k.iter().zip(eta).all(|(a, b)| a.to_bits() == b.to_bits());
+        let hit = PREPARED.with_borrow_mut(|memo| {
+            let at = memo.iter().position(|(s, k, _)| *s == sigma && same(k))?;
+            let entry = memo.remove(at);
+            let post = Rc::clone(&entry.2);
+            memo.push(entry);
+            Some(post)
+        });
+        if hit.is_some() {
+            return hit;
+        }
+        let post = Rc::new(self.prepare(eta)?);
+        PREPARED.with_borrow_mut(|memo| {
+            if memo.len() == MEMO_SIZE {
+                memo.remove(0);
+            }
+            memo.push((sigma, eta.to_vec(), Rc::clone(&post)));
+        });
+        Some(post)
     }
 
     /// Evidence increment `(Σ φ y, Σ φ φᵀ) / σ²` of observations `(φ(x), y)`; exact-zero
@@ -405,6 +451,45 @@ impl GaussianPosterior {
         )
     }
 
+    /// [`Self::gain`] of many plans at once, bit for bit: every plan's feature vectors
+    /// are whitened together in one `m × N` forward substitution (the operations of the
+    /// per-plan solve in the same order on every entry, eight columns at a time), then each plan's `k × k` determinant is formed from its own
+    /// columns as in [`Self::gain`]. Plans with more samples than features take the
+    /// per-plan path ([`DetForm::Auto`] picks the `m × m` form for them).
+    ///
+    /// # Panics
+    /// If a feature vector does not have length `m`.
+    pub fn gains(&self, plans: &[&GaussianPlan]) -> Vec<f64> {
+        let m = self.features();
+        let batched = |p: &&&GaussianPlan| !p.is_empty() && p.len() <= m;
+        let total: usize = plans.iter().filter(batched).map(|p| p.len()).sum();
+        let mut cols = DMatrix::zeros(m, total);
+        let mut c = 0;
+        for p in plans.iter().filter(batched) {
+            for phi in &p.features {
+                assert_eq!(phi.len(), m, "feature vectors must have length m = {m}");
+                cols.column_mut(c).copy_from_slice(phi);
+                c += 1;
+            }
+        }
+        forward_substitute(&self.rows, m, &mut cols);
+        let mut c = 0;
+        plans
+            .iter()
+            .map(|p| {
+                if p.is_empty() {
+                    0.0
+                } else if p.len() > m {
+                    self.gain(p)
+                } else {
+                    let b = cols.columns(c, p.len());
+                    c += p.len();
+                    det_gain(b.tr_mul(&b) * self.inv_noise_var)
+                }
+            })
+            .collect()
+    }
+
     /// [`Self::gain`] for feature vectors given as slices.
     ///
     /// # Panics
@@ -464,6 +549,7 @@ impl GaussianPosterior {
             }
         }
         GaussianPosterior {
+            rows: factor_rows(&chol),
             chol,
             mean: self.mean.clone(),
             inv_noise_var: self.inv_noise_var,
@@ -513,7 +599,7 @@ fn gain_factored(chol: &Cholesky<f64, Dyn>, cols: &DMatrix<f64>, w: f64, form: D
         DetForm::Samples => true,
         DetForm::Features => false,
     };
-    let mut inner = if use_samples {
+    let inner = if use_samples {
         // B = L⁻¹Φᵀ (m×k); I_k + w BᵀB.
         let mut b = cols.clone();
         l.solve_lower_triangular_unchecked_mut(&mut b);
@@ -526,6 +612,11 @@ fn gain_factored(chol: &Cholesky<f64, Dyn>, cols: &DMatrix<f64>, w: f64, form: D
         l.solve_lower_triangular_unchecked_mut(&mut c);
         c * w
     };
+    det_gain(inner)
+}
+
+/// `½ ln det(I + inner)`, `NaN` if it is not positive definite.
+fn det_gain(mut inner: DMatrix<f64>) -> f64 {
     let n = inner.nrows();
     for i in 0..n {
         inner[(i, i)] += 1.0;
@@ -534,6 +625,54 @@ fn gain_factored(chol: &Cholesky<f64, Dyn>, cols: &DMatrix<f64>, w: f64, form: D
         Some(c) => 0.5 * c.ln_determinant(),
         None => f64::NAN,
     }
+}
+
+/// Columns solved together by [`forward_substitute`].
+const PANEL: usize = 8;
+
+/// `X ← L⁻¹X` for the lower-triangular `L` given by its rows (`rows[j·m + i] = L_ij`,
+/// `i ≤ j`; the rest is not read). Every entry sees the operations of nalgebra's
+/// `solve_lower_triangular_unchecked_mut` in the same order,
+/// `x_j = (b_j − x_0 L_j0 − x_1 L_j1 − … − x_{j−1} L_{j,j−1}) / L_jj`, so the result is
+/// the same bits; the columns go through in panels of [`PANEL`], row-major, so that the
+/// inner loop runs over the panel's columns with `L_ji` fixed (vector registers).
+fn forward_substitute(rows: &[f64], m: usize, x: &mut DMatrix<f64>) {
+    debug_assert_eq!((rows.len(), x.nrows()), (m * m, m));
+    let mut xt = vec![0.0; m * PANEL];
+    for panel in x.as_mut_slice().chunks_mut(m * PANEL) {
+        let width = panel.len() / m;
+        xt.iter_mut().for_each(|v| *v = 0.0);
+        for (p, col) in panel.chunks_exact(m).enumerate() {
+            for (i, v) in col.iter().enumerate() {
+                xt[i * PANEL + p] = *v;
+            }
+        }
+        for (j, row) in rows.chunks_exact(m).enumerate() {
+            let (done, rest) = xt.split_at_mut(j * PANEL);
+            let target = &mut rest[..PANEL];
+            let mut acc = [0.0; PANEL];
+            acc.copy_from_slice(target);
+            for (xi, &lji) in done.chunks_exact(PANEL).zip(&row[..j]) {
+                for p in 0..PANEL {
+                    acc[p] -= xi[p] * lji;
+                }
+            }
+            let d = row[j];
+            for p in 0..PANEL {
+                target[p] = acc[p] / d;
+            }
+        }
+        for (p, col) in panel.chunks_exact_mut(m).enumerate().take(width) {
+            for (i, v) in col.iter_mut().enumerate() {
+                *v = xt[i * PANEL + p];
+            }
+        }
+    }
+}
+
+/// The rows of the lower-triangular factor, `rows[j·m + i] = L_ij` (row-major).
+fn factor_rows(chol: &Cholesky<f64, Dyn>) -> Vec<f64> {
+    chol.l_dirty().transpose().as_slice().to_vec()
 }
 
 impl ConjugateFamily for Gaussian {
@@ -644,8 +783,9 @@ impl ConjugateFamily for Gaussian {
     /// `(Σ φ (φᵀμ), Σ φ φᵀ) / σ²` (Definition 4). If `eta` is not proper the mean is
     /// undefined and only the precision block (which does not depend on `eta`) is returned.
     fn mean_increment(&self, eta: &[f64], plan: &GaussianPlan) -> SparseVec {
-        match self.mean(eta) {
-            Some(mu) => {
+        match self.prepared(eta) {
+            Some(post) => {
+                let mu = post.mean();
                 let yhat: Vec<f64> = plan
                     .features
                     .iter()
