@@ -1084,3 +1084,49 @@ fn a_hello_without_the_runs_secret_is_refused_and_counted() {
     std::fs::remove_dir_all(&dir).unwrap();
     assert_eq!(iox_files(), before, "iceoryx2 files left behind");
 }
+
+/// A termination request buried among other signals still stops the robot promptly:
+/// the robot is stopped (SIGSTOP), sent SIGTERM, then SIGURG and SIGCONT, which iceoryx2
+/// also catches and which are delivered after SIGTERM when it resumes. iceoryx2 keeps
+/// only the last signal it caught; fedaif keeps a sticky termination flag beside it, so
+/// the robot stops within seconds, not at the next phase timeout (60 s here). (The
+/// binary before the flag also stopped in this test on this machine: the loss is a race
+/// this test does not force; the test guards the behaviour, the flag the cause.)
+#[test]
+fn a_termination_request_followed_by_another_signal_is_not_lost() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iox_files();
+    let run = format!("sticky-{}", std::process::id());
+    let mut child = Command::new(exe())
+        .args(["team", "--testbed", "monitoring", "--run", &run, "--robots", "3"])
+        .args(["--episodes", "200", "--phase-timeout", "60"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_team(&run, 5);
+    // Let the team get into its rounds (past the handshake).
+    std::thread::sleep(Duration::from_millis(1500));
+    let robot = pids_with(&format!("robot --run {run} --id 1"));
+    assert_eq!(robot.len(), 1, "{robot:?}");
+    let sent = Instant::now();
+    let py = format!(
+        "import os, signal, time; os.kill({0}, signal.SIGSTOP); time.sleep(0.05); \
+         os.kill({0}, signal.SIGTERM); os.kill({0}, signal.SIGURG); os.kill({0}, signal.SIGCONT)",
+        robot[0]
+    );
+    assert!(Command::new("python3").args(["-c", &py]).status().unwrap().success());
+    while Path::new(&format!("/proc/{}", robot[0])).exists() && sent.elapsed() < Duration::from_secs(20) {
+        // A zombie until the launcher reaps it: its state is Z.
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", robot[0])).unwrap_or_default();
+        if stat.split(") ").nth(1).is_some_and(|s| s.starts_with('Z')) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let took = sent.elapsed();
+    kill(child.id() as i32, 15);
+    let _ = wait_with_deadline(&mut child, Duration::from_secs(30), "the team");
+    assert!(took < Duration::from_secs(5), "the robot took {took:?} to stop");
+    assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}

@@ -147,6 +147,31 @@ impl Role {
     }
 }
 
+/// Set, and never cleared, by SIGINT or SIGTERM once an endpoint has been opened.
+/// iceoryx2 remembers only the last signal it caught, so a termination request followed
+/// by another signal (SIGCONT after SIGTERM, say) while the process computes would be
+/// lost until the next phase timeout; this flag keeps it.
+static STOP: std::sync::OnceLock<std::sync::Arc<std::sync::atomic::AtomicBool>> = std::sync::OnceLock::new();
+
+/// Register the sticky termination flag (once per process). signal-hook chains the
+/// handler that was there before (iceoryx2's), so both see every signal.
+fn install_stop_flag() {
+    STOP.get_or_init(|| {
+        let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+            if let Err(e) = signal_hook::flag::register(sig, std::sync::Arc::clone(&flag)) {
+                tracing::warn!("cannot keep termination requests ({e}); relying on iceoryx2's signal handling");
+            }
+        }
+        flag
+    });
+}
+
+/// Whether SIGINT or SIGTERM has arrived since an endpoint was opened.
+pub fn stop_requested() -> bool {
+    STOP.get().is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst))
+}
+
 /// The iceoryx2 configuration fedaif uses (default root, fedaif prefix). The first call
 /// also makes it iceoryx2's global configuration ([`install_global_config`]).
 pub fn config() -> Config {
@@ -408,8 +433,10 @@ impl Iox2 {
             .config(&cfg)
             .create::<ipc::Service>()
             .map_err(io("creating the iceoryx2 node"))?;
-        // Install iceoryx2's SIGINT/SIGTERM handler now, so a signal is seen by `poll`.
+        // Install iceoryx2's SIGINT/SIGTERM handler now, so a signal is seen by `poll`,
+        // and fedaif's sticky flag beside it.
         let _ = node.wait(Duration::ZERO);
+        install_stop_flag();
         let nodes = sizing.nodes();
         let service = |topic: &str, publishers: usize, subscribers: usize| {
             pubsub(&node, run, topic, publishers, subscribers, nodes)
@@ -514,6 +541,9 @@ impl Iox2 {
     }
 
     fn check_signal(&self) -> Result<(), TransportError> {
+        if stop_requested() {
+            return Err(TransportError::Interrupted);
+        }
         match self.node.wait(Duration::ZERO) {
             Ok(()) => Ok(()),
             Err(_) => Err(TransportError::Interrupted),
