@@ -479,7 +479,7 @@ proptest! {
     /// The general property: no message an intruder publishes, refused or not, changes
     /// the run (published as round 1 starts).
     #[test]
-    #[ignore = "finding: forged control messages that decode and fit a wait (Act, Step, Hello, Shutdown, \
+    #[ignore = "finding: forged control messages that decode and fit a wait (Act, Step, Shutdown, \
                 RoundStart) change or stop the run; see the forged_* tests"]
     fn random_and_mutated_control_messages_change_nothing(all in vec(injection(), 1..10)) {
         let report = run(all, 1);

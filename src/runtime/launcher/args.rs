@@ -61,6 +61,44 @@ pub struct TeamArgs {
     /// without it.
     #[arg(long, default_value_t = 100.0, allow_hyphen_values = true)]
     pub wait_ms: f64,
+    /// How every process of the team waits for messages: blocking on its doorbell (no CPU
+    /// while idle), spinning (one core per process, lowest latency: keep the team smaller
+    /// than the cores), or spinning for --spin-us before blocking. Not part of the
+    /// team's specification: each process may choose its own.
+    #[arg(long, value_enum, default_value = "blocking")]
+    pub wait_mode: WaitMode,
+    /// Microseconds of busy-polling before blocking, with --wait-mode spin-then-block.
+    #[arg(long, default_value_t = 50, value_parser = parse_unsigned::<u64>, allow_hyphen_values = true)]
+    pub spin_us: u64,
+}
+
+/// How a process waits for messages (`--wait-mode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WaitMode {
+    /// Block on the doorbell at once.
+    Blocking,
+    /// Only busy-poll.
+    Spin,
+    /// Busy-poll for `--spin-us`, then block.
+    SpinThenBlock,
+}
+
+impl TeamArgs {
+    /// The busy-poll budget of [`crate::runtime::iox2::Iox2::set_spin`] for these options.
+    pub fn spin(&self) -> Option<Duration> {
+        match self.wait_mode {
+            WaitMode::Blocking => None,
+            WaitMode::Spin => Some(Duration::MAX),
+            WaitMode::SpinThenBlock => Some(Duration::from_micros(self.spin_us)),
+        }
+    }
+
+    /// The options that pass the wait mode on to a child process.
+    pub fn wait_args(&self) -> Vec<String> {
+        let mode =
+            clap::ValueEnum::to_possible_value(&self.wait_mode).map_or_else(String::new, |v| v.get_name().to_string());
+        vec!["--wait-mode".into(), mode, "--spin-us".into(), self.spin_us.to_string()]
+    }
 }
 
 /// Faults a robot's fault injector applies to the blocks it receives, on each link

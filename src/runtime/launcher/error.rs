@@ -106,8 +106,10 @@ pub enum LaunchError {
     /// Stopped by SIGINT or SIGTERM.
     #[error("interrupted by a signal")]
     Interrupted,
-    /// After repair the beliefs are not the centralized posterior (tolerant runs).
-    #[error("after repair the team's beliefs are not the centralized posterior: {}", .0.join("; "))]
+    /// At the end of the run (after repair, in a tolerant run) a check of the beliefs
+    /// failed: a robot's belief is not the centralized posterior (exact fusion), a
+    /// ledger is not the data log, or a belief is improper.
+    #[error("the team's beliefs failed the checks: {}", .0.join("; "))]
     Checks(Vec<String>),
 }
 

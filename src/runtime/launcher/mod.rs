@@ -65,6 +65,7 @@ fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> Result<()> {
             source,
         }
     })?;
+    t.set_spin(args.team.spin());
     let bar = progress_bar(spec.episodes(), stop_after);
     let report = run_world_watched(&mut t, &spec, stop_after, &mut |p| show_progress(&bar, p, stop_after))?;
     bar.finish_and_clear();
@@ -82,11 +83,9 @@ fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> Result<()> {
     if report.interrupted {
         return Err(LaunchError::Interrupted);
     }
-    if spec.tolerant() {
-        let failed = soak_failures(&spec, &report);
-        if !failed.is_empty() {
-            return Err(LaunchError::Checks(failed));
-        }
+    let failed = soak_failures(&spec, &report);
+    if !failed.is_empty() {
+        return Err(LaunchError::Checks(failed));
     }
     Ok(())
 }
@@ -193,14 +192,29 @@ fn deviation_tolerance<T: Testbed>(spec: &TeamSpec<T>) -> f64 {
     }
 }
 
-/// What a tolerant run's checks found wrong, per episode (empty: every check passed).
+/// What the checks of a run's beliefs found wrong, per episode (empty: every check
+/// passed). Strict and tolerant runs alike: with exact fusion every reporting robot's
+/// belief must equal the centralized posterior of what was published (named robot by
+/// robot when one differs) and its ledger the data log; with any rule no belief may be
+/// improper. (Naive and CI fusion differ from the central belief by design.)
 pub fn soak_failures<T: Testbed>(spec: &TeamSpec<T>, r: &WorldReport) -> Vec<String> {
     let tol = deviation_tolerance(spec);
+    let exact = spec.arm().fusion == Some(crate::fusion::FusionRule::Exact);
     let mut out = Vec::new();
     for e in &r.episodes {
         let scale = e.published_central.iter().fold(1.0f64, |m, x| m.max(x.abs()));
-        if e.max_deviation > tol * scale {
-            out.push(format!("trial {}: deviation {:.3e}", e.trial, e.max_deviation));
+        for (robot, eta) in e.reported.iter().zip(&e.final_eta).filter(|_| exact) {
+            let dev = eta
+                .iter()
+                .zip(&e.published_central)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            if dev > tol * scale || dev.is_nan() {
+                out.push(format!(
+                    "trial {}: robot {robot}'s belief differs from the centralized posterior by {dev:.3e}",
+                    e.trial
+                ));
+            }
         }
         if !e.ledger_mismatch.is_empty() {
             out.push(format!(
@@ -248,12 +262,13 @@ fn robot_for<T: Testbed>(args: &RobotArgs, spec: TeamSpec<T>) -> Result<()> {
     }
     let spec = spec.with_secret(args::run_secret(&args.secret, &args.run)?);
     let faults = args.faults.config(&spec, args.id)?;
-    let t = Iox2::open_sized(&args.run, Role::Robot(args.id), sizing(&spec), on_full(&spec)).map_err(|source| {
+    let mut t = Iox2::open_sized(&args.run, Role::Robot(args.id), sizing(&spec), on_full(&spec)).map_err(|source| {
         LaunchError::Transport {
             who: format!("robot {}", args.id),
             source,
         }
     })?;
+    t.set_spin(args.team.spin());
     let counters = match faults {
         Some(cfg) => run_robot(&mut Faulty::new(t, args.id as u32, cfg), &spec, args.id)?,
         None => run_robot(&mut { t }, &spec, args.id)?,
@@ -279,7 +294,7 @@ pub fn team_main(args: &LaunchArgs) -> Result<ExitCode> {
             let spec = a.team.spec::<T>()?;
             a.faults.config(&spec, 0)?;
             a.out.prepare()?;
-            launch(&spec, &a.faults, &a.out, a.run.as_deref(), None)
+            launch(&spec, &a.faults, &a.out, a.run.as_deref(), None, &a.team.wait_args())
         }
     }
     args.team.testbed()?.visit(L(args))
@@ -312,7 +327,14 @@ pub fn soak_main(args: &SoakArgs) -> Result<ExitCode> {
             let spec = self.1.spec::<T>()?;
             self.0.faults.config(&spec, 0)?;
             self.0.out.prepare()?;
-            launch(&spec, &self.0.faults, &self.0.out, self.0.run.as_deref(), Some(self.2))
+            launch(
+                &spec,
+                &self.0.faults,
+                &self.0.out,
+                self.0.run.as_deref(),
+                Some(self.2),
+                &self.1.wait_args(),
+            )
         }
     }
     team.testbed()?.visit(S(args, team.clone(), plan))

@@ -120,9 +120,20 @@ pub fn print_report<T: Testbed>(
     )?;
     writeln!(
         out,
-        "  rejected: {} blocks, {} control messages (dropped, no belief changed), {} Hellos without the run's secret (nobody admitted)",
+        "  rejected: {} blocks, {} control messages (dropped unread), {} Hellos without the run's secret (nobody admitted)",
         r.rejected_blocks, r.rejected_control, r.unauthenticated_hellos
     )?;
+    let failed = soak_failures(spec, r);
+    if failed.is_empty() {
+        let what = if spec.arm().fusion == Some(crate::fusion::FusionRule::Exact) {
+            "every robot's belief equals the centralized posterior, every ledger the data log, none improper"
+        } else {
+            "no belief improper (this fusion rule differs from the centralized posterior by design)"
+        };
+        writeln!(out, "  beliefs checked: {what}")?;
+    } else {
+        writeln!(out, "  beliefs checked: FAILED: {}", failed.join("; "))?;
+    }
     for (cause, n) in &r.rejected_by_cause {
         writeln!(out, "    {cause}: {n}")?;
     }
@@ -280,7 +291,7 @@ pub(super) fn write_json<T: Testbed>(path: &Path, spec: &TeamSpec<T>, r: &WorldR
                 "duplicated": r.resilience.robots.duplicated,
             },
         },
-        "failures": if spec.tolerant() { soak_failures(spec, r) } else { Vec::new() },
+        "failures": soak_failures(spec, r),
         "episodes": episodes,
     });
     std::fs::write(path, serde_json::to_string_pretty(&json)? + "\n")

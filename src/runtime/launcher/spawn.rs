@@ -68,6 +68,7 @@ pub(super) fn launch<T: Testbed>(
     out: &OutputArgs,
     run: Option<&str>,
     soak: Option<SoakPlan>,
+    child_args: &[String],
 ) -> Result<ExitCode> {
     let run = match run {
         Some(r) => r.to_string(),
@@ -96,7 +97,7 @@ pub(super) fn launch<T: Testbed>(
         return Ok(ExitCode::from(130));
     }
     cleanup::report("fedaif", &outcome);
-    let team = Team::write(spec, faults, run)?;
+    let team = Team::write(spec, faults, run, child_args)?;
     // A soak's verdict reads the world's checks from its JSON results: into the file
     // asked for, or a temporary one removed at the end.
     let mut out = out.clone();
@@ -168,13 +169,15 @@ struct Team {
     /// The run's secret, created by the launcher for its children (mode 0600).
     secret_path: PathBuf,
     fault_args: Vec<String>,
+    /// Options every child gets (the wait mode).
+    child_args: Vec<String>,
     _remove_spec: RemoveOnDrop,
     _remove_secret: RemoveOnDrop,
 }
 
 impl Team {
     /// Write the specification file for the children of run `run`.
-    fn write<T: Testbed>(spec: &TeamSpec<T>, faults: &FaultArgs, run: String) -> Result<Self> {
+    fn write<T: Testbed>(spec: &TeamSpec<T>, faults: &FaultArgs, run: String, child_args: &[String]) -> Result<Self> {
         let exe = std::env::current_exe().map_err(|source| LaunchError::Process {
             what: "finding this executable to start the world and the robots".into(),
             source,
@@ -204,6 +207,7 @@ impl Team {
             secret_path,
             spec_path,
             fault_args: faults.to_args(),
+            child_args: child_args.to_vec(),
         })
     }
 
@@ -233,6 +237,7 @@ impl Team {
             .arg(&self.spec_path)
             .arg("--secret")
             .arg(&self.secret_path)
+            .args(&self.child_args)
             .args(&self.fault_args);
         self.spawn(format!("robot {i}"), cmd)
     }
@@ -247,7 +252,8 @@ impl Team {
             .arg("--spec")
             .arg(&self.spec_path)
             .arg("--secret")
-            .arg(&self.secret_path);
+            .arg(&self.secret_path)
+            .args(&self.child_args);
         if let Some(j) = &out.json {
             world.arg("--json").arg(j);
         }

@@ -89,7 +89,7 @@ pub struct WorldReport {
     pub rounds: u64,
     /// Blocks seen, by kind name.
     pub kinds: BTreeMap<&'static str, KindStats>,
-    /// Blocks that failed validation (dropped, no belief changed).
+    /// Blocks that failed validation (dropped unread).
     pub rejected_blocks: u64,
     /// The same, by cause: the wire error's name, or `UnknownSender`.
     pub rejected_by_cause: BTreeMap<String, u64>,
