@@ -11,7 +11,8 @@
 //! 4. **CPU** of a waiting robot in blocking, spin-then-block and spinning modes.
 //!
 //! Run: `cargo bench --bench ipc` (about 2 minutes on a 2-core VM); `-- --quick` for the
-//! seconds-long CI run; `-- --report PATH` also writes the report to PATH; `-- --only
+//! seconds-long CI run; `-- --report PATH` also writes the report to PATH; `-- --json
+//! PATH` its figures as JSON (what `fedaif report` draws); `-- --only
 //! hop,chain,bw,cpu` runs only those parts. What is
 //! measured and how to read it: `docs/benchmarks.md`.
 
@@ -120,6 +121,11 @@ fn main() -> Result<()> {
         .position(|a| a == "--report")
         .and_then(|k| args.get(k + 1))
         .map(PathBuf::from);
+    let json_path = args
+        .iter()
+        .position(|a| a == "--json")
+        .and_then(|k| args.get(k + 1))
+        .map(PathBuf::from);
     let mut plan = Plan::new(quick);
     if let Some(only) = args.iter().position(|a| a == "--only").and_then(|k| args.get(k + 1)) {
         plan.only = only.split(',').map(str::to_string).collect();
@@ -136,6 +142,13 @@ fn main() -> Result<()> {
             std::fs::create_dir_all(parent)?;
         }
         std::fs::write(&p, &text).with_context(|| format!("writing {}", p.display()))?;
+    }
+    if let Some(p) = json_path {
+        if let Some(parent) = p.parent() {
+            std::fs::create_dir_all(parent)?;
+        }
+        let json = serde_json::to_string_pretty(&report.json())? + "\n";
+        std::fs::write(&p, json).with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())
 }

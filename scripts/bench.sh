@@ -5,25 +5,36 @@
 #
 #   scripts/bench.sh            # full: about 2 min for ipc plus about 2 min for planning
 #   scripts/bench.sh --quick    # seconds: tiny counts, a smoke test of the whole pipeline
+#   scripts/bench.sh --out DIR  # write into DIR instead of out/bench, and make the
+#                               # report page DIR/report.html with its figures (fedaif report)
 #
-# The raw logs are kept beside the report (ipc.md, ipc.log, planning.log).
+# The raw logs are kept beside the report (ipc.md, ipc.log, planning.log), and the IPC
+# figures as JSON (ipc.json).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TERM_COLOR=never
 
 quick=0
-for a in "$@"; do
-    case "$a" in
+out=out/bench
+page=0
+while [[ $# -gt 0 ]]; do
+    case "$1" in
         --quick) quick=1 ;;
-        *) echo "usage: $0 [--quick]" >&2; exit 2 ;;
+        --out)
+            [[ $# -ge 2 ]] || { echo "usage: $0 [--quick] [--out DIR]" >&2; exit 2; }
+            out=$2
+            page=1
+            shift
+            ;;
+        *) echo "usage: $0 [--quick] [--out DIR]" >&2; exit 2 ;;
     esac
+    shift
 done
 
-out=out/bench
 mkdir -p "$out"
 started=$(date +%s)
 
-ipc_args=(--report "$out/ipc.md")
+ipc_args=(--report "$out/ipc.md" --json "$out/ipc.json")
 planning_args=()
 if [[ $quick == 1 ]]; then
     ipc_args+=(--quick)
@@ -85,3 +96,23 @@ with open(os.path.join(out, "report.md"), "w") as f:
     f.write("\n".join(lines) + "\n")
 EOF
 echo "== wrote $out/report.md"
+if [[ $page == 1 ]]; then
+    # run.json: what fedaif report shows as the run's settings and version.
+    COMMIT="$commit" QUICK="$quick" ELAPSED="$elapsed" OUT="$out" \
+    VERSION="$(sed -n 's/^version = "\(.*\)"/\1/p' Cargo.toml | head -1)" python3 - <<'PY'
+import json, os, time
+e = os.environ
+run = {
+    "command": "bench",
+    "argv": ["scripts/bench.sh"] + (["--quick"] if e["QUICK"] == "1" else []) + ["--out", e["OUT"]],
+    "wall_clock_s": float(e["ELAPSED"]),
+    "outcome": "completed",
+    "version": {"package": e["VERSION"], "commit": e["COMMIT"]},
+    "unix_time": int(time.time()),
+}
+with open(os.path.join(e["OUT"], "run.json"), "w") as f:
+    json.dump(run, f, indent=2)
+PY
+    echo "== cargo run --release -- report $out"
+    cargo run --release --quiet -- report "$out"
+fi

@@ -37,6 +37,7 @@ pub mod figure;
 pub mod fusion;
 pub mod logging;
 pub mod plan;
+pub mod report;
 pub mod rng;
 pub mod round;
 pub mod runtime;

@@ -45,6 +45,14 @@ enum Command {
     /// belief is the centralized posterior after repair; the last line is `soak PASS` or
     /// `soak FAIL` with the checks that failed.
     Soak(fedaif::runtime::launcher::SoakArgs),
+    /// Write DIR/report.html, one self-contained page (figures embedded, no network
+    /// needed to view it), and the figures as PNG and SVG in DIR/figures, from a report
+    /// directory that `fedaif team --out DIR`, `fedaif soak --out DIR` or
+    /// `scripts/bench.sh --out DIR` wrote.
+    Report {
+        /// The report directory.
+        dir: PathBuf,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -605,6 +613,10 @@ fn run() -> anyhow::Result<ExitCode> {
         Command::World(args) => fedaif::runtime::launcher::world_main(&args)?,
         Command::Robot(args) => fedaif::runtime::launcher::robot_main(&args)?,
         Command::Soak(args) => return Ok(fedaif::runtime::launcher::soak_main(&args)?),
+        Command::Report { dir } => {
+            let page = fedaif::report::write(&dir)?;
+            println!("wrote {}", page.display());
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -143,6 +143,48 @@ impl Report {
             .map_or_else(Q::default, |v| q(v, 0.5))
     }
 
+    /// The figures of the run as JSON (`--json PATH`), for `fedaif report`: one-way
+    /// percentiles per hop variant and size, chain percentiles per team size, in µs.
+    pub fn json(&self) -> serde_json::Value {
+        let pct = |q: &Q| {
+            serde_json::json!({
+                "n": q.n, "p50_us": q.p50 / 1e3, "p90_us": q.p90 / 1e3, "p99_us": q.p99 / 1e3,
+                "p999_us": q.p999 / 1e3, "max_us": q.max / 1e3,
+            })
+        };
+        let mut hops = Vec::new();
+        for (key, per_size) in &self.hops {
+            for (k, v) in per_size.iter().enumerate() {
+                let Some(size) = self.sizes.get(k) else { continue };
+                let mut row = pct(&q(v, 0.5));
+                row["variant"] = key.variant.into();
+                row["wait"] = key.wait.name().into();
+                row["shared_core"] = key.shared.into();
+                row["size"] = size.label.into();
+                row["wire_bytes"] = size.wire.into();
+                hops.push(row);
+            }
+        }
+        let chains: Vec<serde_json::Value> = self
+            .chains
+            .iter()
+            .map(|c| {
+                serde_json::json!({
+                    "n": c.n,
+                    "chain": pct(&q(&c.chain, 1.0)),
+                    "hop": pct(&q(&c.hops, 1.0)),
+                })
+            })
+            .collect();
+        serde_json::json!({
+            "quick": self.quick,
+            "pinned": self.pinned,
+            "elapsed_s": self.elapsed.as_secs_f64(),
+            "hops": hops,
+            "chains": chains,
+        })
+    }
+
     pub fn markdown(&self) -> String {
         let mut s = String::new();
         let mode = if self.quick {

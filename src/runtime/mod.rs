@@ -17,6 +17,7 @@ pub mod launcher;
 pub mod protocol;
 pub mod robot;
 pub mod spec;
+pub mod trace;
 pub mod transport;
 pub mod world;
 

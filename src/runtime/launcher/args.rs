@@ -281,6 +281,86 @@ pub struct OutputArgs {
     pub hdr_log: Option<PathBuf>,
 }
 
+/// What a team or soak run records for people to look at: a timeline and a report.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct RecordArgs {
+    /// Write the run's timeline here as a Chrome Trace Event JSON file (open it in
+    /// Perfetto, ui.perfetto.dev, or chrome://tracing): one track per process, spans of
+    /// every phase, an arrow from each message's publish to its receipt.
+    #[arg(long, value_name = "FILE")]
+    pub trace: Option<PathBuf>,
+    /// Write a report directory here: results.json, the HdrHistogram logs (hdr/),
+    /// run.json (settings and version), the trace when --trace is given (trace.json),
+    /// the figures (figures/, PNG and SVG) and report.html, one self-contained page.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+impl RecordArgs {
+    /// Check the outputs before anything runs, as [`OutputArgs::prepare`] does, and
+    /// return the outputs the world writes: `out`'s, with results.json and hdr/ in the
+    /// report directory unless `--json` and `--hdr-log` name other places.
+    pub fn prepare(&self, out: &OutputArgs) -> Result<OutputArgs> {
+        if let Some(trace) = &self.trace {
+            probe_file("--trace", trace)?;
+        }
+        let mut world = out.clone();
+        if let Some(dir) = &self.out {
+            if dir.exists() && !dir.is_dir() {
+                return Err(LaunchError::File {
+                    what: "--out: a file, not a directory:",
+                    path: dir.clone(),
+                    source: std::io::Error::from(std::io::ErrorKind::NotADirectory),
+                });
+            }
+            std::fs::create_dir_all(dir.join("figures"))
+                .map_err(LaunchError::file("--out: creating the directory", dir))?;
+            probe_file("--out", &dir.join("report.html"))?;
+            world.json.get_or_insert_with(|| dir.join("results.json"));
+            world.hdr_log.get_or_insert_with(|| dir.join("hdr"));
+        }
+        world.prepare()?;
+        Ok(world)
+    }
+}
+
+/// Create `path`'s directory and check that the file can be written, leaving none
+/// behind if it is new; refuse a directory. `flag` names the option in the error.
+fn probe_file(flag: &'static str, path: &Path) -> Result<()> {
+    let (is_dir, mkdir, cannot) = match flag {
+        "--trace" => (
+            "--trace: a directory, not a file:",
+            "--trace: creating the directory",
+            "--trace: cannot write",
+        ),
+        _ => (
+            "--out: a directory, not a file:",
+            "--out: creating the directory",
+            "--out: cannot write",
+        ),
+    };
+    if path.is_dir() {
+        return Err(LaunchError::File {
+            what: is_dir,
+            path: path.to_path_buf(),
+            source: std::io::Error::from(std::io::ErrorKind::IsADirectory),
+        });
+    }
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(LaunchError::file(mkdir, dir))?;
+    }
+    let existed = path.exists();
+    std::fs::OpenOptions::new()
+        .append(true)
+        .create(true)
+        .open(path)
+        .map_err(LaunchError::file(cannot, path))?;
+    if !existed {
+        let _ = std::fs::remove_file(path);
+    }
+    Ok(())
+}
+
 /// Parse a whole number of at least 0 for an unsigned option, with a message that says so
 /// for a negative or malformed value (clap's own would call "-1" an unexpected argument).
 pub fn parse_unsigned<T: std::str::FromStr>(s: &str) -> std::result::Result<T, String> {
@@ -344,6 +424,10 @@ pub struct WorldArgs {
     /// End after the episode during which this many seconds have passed (soak runs).
     #[arg(long, allow_hyphen_values = true)]
     pub stop_after: Option<f64>,
+    /// Record this process's part of a timeline into this directory (`fedaif team
+    /// --trace` passes it and merges the parts).
+    #[arg(long, value_name = "DIR")]
+    pub trace_dir: Option<PathBuf>,
 }
 
 /// `fedaif robot`.
@@ -365,6 +449,10 @@ pub struct RobotArgs {
     #[command(flatten)]
     /// Faults injected into the blocks this robot receives.
     pub faults: FaultArgs,
+    /// Record this process's part of a timeline into this directory (`fedaif team
+    /// --trace` passes it and merges the parts).
+    #[arg(long, value_name = "DIR")]
+    pub trace_dir: Option<PathBuf>,
 }
 
 /// `fedaif team`.
@@ -376,6 +464,9 @@ pub struct LaunchArgs {
     #[command(flatten)]
     /// Outputs.
     pub out: OutputArgs,
+    #[command(flatten)]
+    /// The timeline and the report directory.
+    pub record: RecordArgs,
     /// Run identifier (default: from the launcher's pid and the clock).
     #[arg(long)]
     pub run: Option<String>,
@@ -396,6 +487,9 @@ pub struct SoakArgs {
     #[command(flatten)]
     /// Outputs.
     pub out: OutputArgs,
+    #[command(flatten)]
+    /// The timeline and the report directory.
+    pub record: RecordArgs,
     /// Minutes to run (the episode under way when the time is up is finished).
     #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
     pub minutes: f64,

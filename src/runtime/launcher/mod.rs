@@ -9,7 +9,8 @@ mod output;
 mod spawn;
 
 pub use args::{
-    EncodingName, FaultArgs, LaunchArgs, OutputArgs, RobotArgs, SoakArgs, TeamArgs, WorldArgs, parse_unsigned,
+    EncodingName, FaultArgs, LaunchArgs, OutputArgs, RecordArgs, RobotArgs, SoakArgs, TeamArgs, WorldArgs,
+    parse_unsigned,
 };
 pub use error::{LaunchError, Result};
 pub use output::print_report;
@@ -40,11 +41,32 @@ pub fn world_main(args: &WorldArgs) -> Result<()> {
             world_for::<T>(self.0, child_spec(self.1.as_ref(), &self.0.team)?)
         }
     }
-    exit_if_interrupted(testbed.visit(W(args, file)))
+    let r = testbed.visit(W(args, file));
+    finish_trace();
+    exit_if_interrupted(r)
+}
+
+/// Start recording this process's part of the timeline, when asked.
+fn start_trace(dir: Option<&std::path::Path>, robot: Option<usize>) -> Result<()> {
+    let Some(dir) = dir else {
+        return Ok(());
+    };
+    let path = super::trace::part_path(dir, robot);
+    let party = robot.map_or_else(|| "world".to_string(), |i| format!("robot {i}"));
+    let index = robot.map_or(0, |i| i as u32 + 1);
+    super::trace::start(&path, &party, index).map_err(LaunchError::file("--trace-dir: cannot write", &path))
+}
+
+/// Write out this process's part of the timeline (before a signal's exit too).
+fn finish_trace() {
+    if let Err(e) = super::trace::finish() {
+        tracing::warn!("trace: writing this process's part failed: {e}");
+    }
 }
 
 fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> Result<()> {
     args.out.prepare()?;
+    start_trace(args.trace_dir.as_deref(), None)?;
     let outcome = clean_earlier_runs(CLEANUP_LIMIT, &std::sync::atomic::AtomicBool::new(false));
     super::cleanup::report("fedaif world", &outcome);
     let stop_after = match args.stop_after {
@@ -65,7 +87,13 @@ fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> Result<()> {
         }
     })?;
     let bar = progress_bar(spec.episodes(), stop_after);
-    let report = run_world_watched(&mut t, &spec, stop_after, &mut |p| show_progress(&bar, p, stop_after))?;
+    let mut traced = super::trace::Traced(&mut t);
+    let t_run: &mut dyn super::Transport = if args.trace_dir.is_some() {
+        &mut traced
+    } else {
+        traced.0
+    };
+    let report = run_world_watched(t_run, &spec, stop_after, &mut |p| show_progress(&bar, p, stop_after))?;
     bar.finish_and_clear();
     drop(t);
     print_report(&mut std::io::stdout(), &spec, &report, stop_after).map_err(|e| LaunchError::Process {
@@ -235,7 +263,9 @@ pub fn robot_main(args: &RobotArgs) -> Result<()> {
             robot_for::<T>(self.0, child_spec(self.1.as_ref(), &self.0.team)?)
         }
     }
-    exit_if_interrupted(testbed.visit(R(args, file)))
+    let r = testbed.visit(R(args, file));
+    finish_trace();
+    exit_if_interrupted(r)
 }
 
 fn robot_for<T: Testbed>(args: &RobotArgs, spec: TeamSpec<T>) -> Result<()> {
@@ -246,15 +276,21 @@ fn robot_for<T: Testbed>(args: &RobotArgs, spec: TeamSpec<T>) -> Result<()> {
         });
     }
     let faults = args.faults.config(&spec, args.id)?;
+    start_trace(args.trace_dir.as_deref(), Some(args.id))?;
+    let traced = args.trace_dir.is_some();
     let t = Iox2::open_sized(&args.run, Role::Robot(args.id), sizing(&spec), on_full(&spec)).map_err(|source| {
         LaunchError::Transport {
             who: format!("robot {}", args.id),
             source,
         }
     })?;
-    let counters = match faults {
-        Some(cfg) => run_robot(&mut Faulty::new(t, args.id as u32, cfg), &spec, args.id)?,
-        None => run_robot(&mut { t }, &spec, args.id)?,
+    use super::trace::Traced;
+    let id = args.id;
+    let counters = match (faults, traced) {
+        (Some(cfg), false) => run_robot(&mut Faulty::new(t, id as u32, cfg), &spec, id)?,
+        (Some(cfg), true) => run_robot(&mut Traced(&mut Faulty::new(t, id as u32, cfg)), &spec, id)?,
+        (None, false) => run_robot(&mut { t }, &spec, id)?,
+        (None, true) => run_robot(&mut Traced(&mut { t }), &spec, id)?,
     };
     if counters.rejected > 0 || counters.rejected_control > 0 {
         tracing::warn!(
@@ -276,8 +312,8 @@ pub fn team_main(args: &LaunchArgs) -> Result<ExitCode> {
             let a = self.0;
             let spec = a.team.spec::<T>()?;
             a.faults.config(&spec, 0)?;
-            a.out.prepare()?;
-            launch(&spec, &a.faults, &a.out, a.run.as_deref(), None)
+            let out = a.record.prepare(&a.out)?;
+            launch(&spec, &a.faults, &out, &a.record, a.run.as_deref(), None)
         }
     }
     args.team.testbed()?.visit(L(args))
@@ -309,8 +345,15 @@ pub fn soak_main(args: &SoakArgs) -> Result<ExitCode> {
         fn visit<T: Testbed>(self) -> Self::Out {
             let spec = self.1.spec::<T>()?;
             self.0.faults.config(&spec, 0)?;
-            self.0.out.prepare()?;
-            launch(&spec, &self.0.faults, &self.0.out, self.0.run.as_deref(), Some(self.2))
+            let out = self.0.record.prepare(&self.0.out)?;
+            launch(
+                &spec,
+                &self.0.faults,
+                &out,
+                &self.0.record,
+                self.0.run.as_deref(),
+                Some(self.2),
+            )
         }
     }
     team.testbed()?.visit(S(args, team.clone(), plan))

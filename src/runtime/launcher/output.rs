@@ -280,9 +280,33 @@ pub(super) fn write_json<T: Testbed>(path: &Path, spec: &TeamSpec<T>, r: &WorldR
             },
         },
         "failures": if spec.tolerant() { soak_failures(spec, r) } else { Vec::new() },
+        "elapsed_s": r.elapsed.as_secs_f64(),
+        "latency_us": {
+            "commitment": percentile_json(&r.hist.commitment),
+            "hop": percentile_json(&r.hist.hop),
+            "act_step": percentile_json(&r.hist.act_step),
+            "fusion": percentile_json(&r.hist.fusion),
+        },
+        "kinds": r.kinds.iter().map(|(k, s)| (k.to_string(), serde_json::json!({
+            "blocks": s.blocks, "payload_bytes": s.payload, "wire_bytes": s.wire,
+        }))).collect::<serde_json::Map<_, _>>(),
+        "timeline": r.timeline,
         "episodes": episodes,
     });
     std::fs::write(path, serde_json::to_string_pretty(&json)? + "\n")
+}
+
+/// Percentiles of a latency histogram (ns) in µs, as the report's table shows them.
+fn percentile_json(h: &Histogram<u64>) -> serde_json::Value {
+    if h.is_empty() {
+        return serde_json::json!({ "count": 0 });
+    }
+    let q = |p: f64| h.value_at_quantile(p) as f64 / 1e3;
+    serde_json::json!({
+        "count": h.len(),
+        "p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "p99.9": q(0.999),
+        "max": h.max() as f64 / 1e3,
+    })
 }
 
 pub(super) fn write_hdr_logs(dir: &Path, r: &WorldReport) -> std::io::Result<()> {

@@ -10,7 +10,7 @@ use rand::Rng;
 
 use super::super::TeamSpec;
 use super::super::cleanup::{self, CLEANUP_LIMIT, Outcome, clean_earlier_runs};
-use super::args::{FaultArgs, OutputArgs, SpecFile, check_run_id};
+use super::args::{FaultArgs, OutputArgs, RecordArgs, SpecFile, check_run_id};
 use super::error::{LaunchError, Result};
 use crate::testbed::{Testbed, TestbedName};
 
@@ -66,6 +66,7 @@ pub(super) fn launch<T: Testbed>(
     spec: &TeamSpec<T>,
     faults: &FaultArgs,
     out: &OutputArgs,
+    record: &RecordArgs,
     run: Option<&str>,
     soak: Option<SoakPlan>,
 ) -> Result<ExitCode> {
@@ -96,7 +97,18 @@ pub(super) fn launch<T: Testbed>(
         return Ok(ExitCode::from(130));
     }
     cleanup::report("fedaif", &outcome);
-    let team = Team::write(spec, faults, run)?;
+    let mut team = Team::write(spec, faults, run)?;
+    // Each process records its part of the timeline into a directory of the run's own;
+    // the parts are merged into the --trace file at the end.
+    let _remove_trace = match &record.trace {
+        Some(_) => {
+            let dir = std::env::temp_dir().join(format!("fedaif-{}-{}.trace", std::process::id(), team.run));
+            std::fs::create_dir_all(&dir).map_err(LaunchError::file("--trace: creating the directory", &dir))?;
+            team.trace_dir = Some(dir.clone());
+            Some(RemoveDirOnDrop(dir))
+        }
+        None => None,
+    };
     // A soak's verdict reads the world's checks from its JSON results: into the file
     // asked for, or a temporary one removed at the end.
     let mut out = out.clone();
@@ -117,11 +129,58 @@ pub(super) fn launch<T: Testbed>(
         began,
         seed: spec.seed(),
     };
-    let result = supervise(&team, &mut parties, &stop, &mut soaker);
+    let mut result = supervise(&team, &mut parties, &stop, &mut soaker);
     // What the team's processes left if any was killed (never blocks the exit for long).
     let _ = clean_earlier_runs(CLEANUP_LIMIT, &AtomicBool::new(false));
-    if soak.is_some() {
-        let verdict = soak_verdict(&result, out.json.as_deref(), soaker.kills, began.elapsed());
+    let mut trace_stats = None;
+    if let (Some(path), Some(dir)) = (&record.trace, &team.trace_dir) {
+        let merged = std::cell::RefCell::new(None);
+        let saved = super::save("the trace", path, "json", &|p| {
+            let s = super::super::trace::merge(dir, p, &team.run)?;
+            *merged.borrow_mut() = Some(s);
+            Ok(())
+        });
+        trace_stats = merged.into_inner();
+        if let Some(s) = &trace_stats {
+            eprintln!(
+                "fedaif: trace of {} written to {} ({} spans, {} message arrows; {} spans left open by a stopped process were closed)",
+                super::output::count(s.parts as u64, "process", "processes"),
+                path.display(),
+                s.spans,
+                s.flows,
+                s.closed_unfinished
+            );
+        }
+        if let Err(e) = saved {
+            tracing::error!("fedaif: {e}");
+            if result.is_ok() {
+                result = Err(e);
+            }
+        }
+    }
+    let verdict = soak.map(|_| soak_verdict(&result, out.json.as_deref(), soaker.kills, began.elapsed()));
+    if let Some(dir) = &record.out {
+        let run_info = RunInfo {
+            verdict: verdict.as_deref(),
+            spec,
+            faults,
+            out: &out,
+            record,
+            soak,
+            kills: soaker.kills,
+            took: began.elapsed(),
+            result: &result,
+            trace: trace_stats.as_ref(),
+            run: &team.run,
+        };
+        if let Err(e) = write_out_dir(dir, &run_info) {
+            tracing::error!("fedaif: {e}");
+            if result.is_ok() {
+                result = Err(e);
+            }
+        }
+    }
+    if let Some(verdict) = verdict {
         println!("{verdict}");
         if verdict.starts_with("soak FAIL") && result.is_ok() {
             return Ok(ExitCode::from(1));
@@ -166,6 +225,8 @@ struct Team {
     run: String,
     spec_path: PathBuf,
     fault_args: Vec<String>,
+    /// Where each process records its part of the timeline (--trace).
+    trace_dir: Option<PathBuf>,
     _remove_spec: RemoveOnDrop,
 }
 
@@ -193,6 +254,7 @@ impl Team {
             _remove_spec: RemoveOnDrop(spec_path.clone()),
             spec_path,
             fault_args: faults.to_args(),
+            trace_dir: None,
         })
     }
 
@@ -221,6 +283,9 @@ impl Team {
             .arg("--spec")
             .arg(&self.spec_path)
             .args(&self.fault_args);
+        if let Some(d) = &self.trace_dir {
+            cmd.arg("--trace-dir").arg(d);
+        }
         self.spawn(format!("robot {i}"), cmd)
     }
 
@@ -241,6 +306,9 @@ impl Team {
         }
         if let Some(plan) = soak {
             world.arg("--stop-after").arg(plan.seconds.to_string());
+        }
+        if let Some(d) = &self.trace_dir {
+            world.arg("--trace-dir").arg(d);
         }
         let mut parties = Vec::with_capacity(robots + 1);
         parties.push(self.spawn("the world".into(), world)?);
@@ -357,9 +425,10 @@ fn supervise(team: &Team, parties: &mut [Party], stop: &AtomicBool, soaker: &mut
     }
 }
 
-/// Remove the specification files of launchers that are no longer running (killed
-/// before they could remove their own): `fedaif-<pid>-<run>.spec.json` in the temporary
-/// directory, whose `<pid>` has no process. A live launcher's file is never touched.
+/// Remove the specification files and trace directories of launchers that are no
+/// longer running (killed before they could remove their own):
+/// `fedaif-<pid>-<run>.spec.json` and `fedaif-<pid>-<run>.trace` in the temporary
+/// directory, whose `<pid>` has no process. A live launcher's files are never touched.
 fn remove_stale_spec_files() {
     let Ok(entries) = std::fs::read_dir(std::env::temp_dir()) else {
         return;
@@ -369,14 +438,19 @@ fn remove_stale_spec_files() {
         let Some(rest) = name.to_str().and_then(|n| n.strip_prefix("fedaif-")) else {
             continue;
         };
-        if !rest.ends_with(".spec.json") {
+        let trace_dir = rest.ends_with(".trace");
+        if !rest.ends_with(".spec.json") && !trace_dir {
             continue;
         }
         let Some(pid) = rest.split('-').next().and_then(|p| p.parse::<u32>().ok()) else {
             continue;
         };
         if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
-            let _ = std::fs::remove_file(e.path());
+            if trace_dir {
+                let _ = std::fs::remove_dir_all(e.path());
+            } else {
+                let _ = std::fs::remove_file(e.path());
+            }
         }
     }
 }
@@ -387,5 +461,107 @@ struct RemoveOnDrop(PathBuf);
 impl Drop for RemoveOnDrop {
     fn drop(&mut self) {
         let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// Removes a directory and what is in it when dropped (the parts of a trace).
+struct RemoveDirOnDrop(PathBuf);
+
+impl Drop for RemoveDirOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// What a report directory's run.json says about the run.
+struct RunInfo<'a, T: Testbed> {
+    spec: &'a TeamSpec<T>,
+    faults: &'a FaultArgs,
+    out: &'a OutputArgs,
+    record: &'a RecordArgs,
+    soak: Option<SoakPlan>,
+    kills: u64,
+    took: Duration,
+    result: &'a Result<ExitCode>,
+    trace: Option<&'a crate::runtime::trace::MergeStats>,
+    run: &'a str,
+    verdict: Option<&'a str>,
+}
+
+/// Fill the report directory: run.json, copies of the results, logs and trace written
+/// elsewhere, then the figures and report.html. A file that cannot be written goes to
+/// the fallback of [`super::save`].
+fn write_out_dir<T: Testbed>(dir: &Path, info: &RunInfo<'_, T>) -> Result<()> {
+    let spec: serde_json::Value = serde_json::from_str(&info.spec.to_json()).expect("a specification is JSON");
+    let outcome = match info.result {
+        Ok(code) if *code == ExitCode::SUCCESS => "completed".to_string(),
+        Ok(code) if *code == ExitCode::from(130) => "interrupted by a signal".to_string(),
+        Ok(_) => "failed".to_string(),
+        Err(e) => format!("failed: {e}"),
+    };
+    let json = serde_json::json!({
+        "command": if info.soak.is_some() { "soak" } else { "team" },
+        "argv": std::env::args().collect::<Vec<_>>(),
+        "run": info.run,
+        "testbed": T::NAME,
+        "testbed_description": T::describe(info.spec.config()),
+        "robots": info.spec.robots(),
+        "episodes": info.spec.episodes(),
+        "arm": info.spec.arm().name,
+        "seed": info.spec.seed(),
+        "tolerant": info.spec.tolerant(),
+        "spec": spec,
+        "faults": info.faults.to_args(),
+        "soak": info.soak.map(|p| serde_json::json!({
+            "seconds": p.seconds,
+            "kill_every_s": p.kill_every.map(|d| d.as_secs_f64()),
+            "kills": info.kills,
+        })),
+        "wall_clock_s": info.took.as_secs_f64(),
+        "outcome": outcome,
+        "verdict": info.verdict,
+        "trace": info.trace,
+        "version": crate::report::version(),
+        "host": crate::report::host(),
+        "unix_time": std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0),
+    });
+    let text = serde_json::to_string_pretty(&json).expect("JSON") + "\n";
+    super::save("the run settings", &dir.join("run.json"), "json", &|p| {
+        std::fs::write(p, &text)
+    })?;
+    let copy = |what: &'static str, from: &Option<PathBuf>, to: PathBuf| -> Result<()> {
+        match from {
+            Some(f) if *f != to && f.exists() => {
+                let from = f.clone();
+                super::save(what, &to, "copy", &move |p| {
+                    if from.is_dir() {
+                        std::fs::create_dir_all(p)?;
+                        for e in std::fs::read_dir(&from)?.flatten() {
+                            std::fs::copy(e.path(), p.join(e.file_name()))?;
+                        }
+                        Ok(())
+                    } else {
+                        std::fs::copy(&from, p).map(|_| ())
+                    }
+                })
+            }
+            _ => Ok(()),
+        }
+    };
+    copy("the results", &info.out.json, dir.join("results.json"))?;
+    copy("the interval logs", &info.out.hdr_log, dir.join("hdr"))?;
+    copy("the trace", &info.record.trace, dir.join("trace.json"))?;
+    match crate::report::write(dir) {
+        Ok(page) => {
+            eprintln!("fedaif: report written to {}", page.display());
+            Ok(())
+        }
+        Err(e) => Err(LaunchError::Process {
+            what: format!("writing the report in {}", dir.display()),
+            source: std::io::Error::other(e.to_string()),
+        }),
     }
 }

@@ -4,6 +4,7 @@
 
 use super::super::RuntimeError;
 use super::super::protocol::{Body, Kind, Message, RoundDone, RoundStart, monotonic_ns};
+use super::super::trace;
 use super::super::transport::{Addressee, Transport};
 use super::{Entries, Robot, publish_block, send_ctl};
 use crate::family::SparseVec;
@@ -44,6 +45,7 @@ impl<T: Testbed> Robot<'_, T> {
     /// End of an episode: finish the repair, report the belief. (Within half a phase,
     /// so that the report reaches a world that waits a phase.)
     fn end_episode(&mut self, t: &mut dyn Transport, round: u32) -> Result<(), RuntimeError> {
+        let _span = trace::span("end of episode", Some(round));
         self.wait(
             t,
             self.spec.phase_timeout() / 2,
@@ -61,6 +63,7 @@ impl<T: Testbed> Robot<'_, T> {
 
     /// One round: plan and act if the robot is in the order, then fuse.
     fn round(&mut self, t: &mut dyn Transport, round: u32, rs: RoundStart<T::State>) -> Result<(), RuntimeError> {
+        let _span = trace::span("round", Some(round));
         let period = T::timing(self.spec.config()).period;
         let local = rs.t / period;
         if rs.t % period != 0 || round < self.inbox.current_round || self.local(round) != Some(local) {
@@ -119,6 +122,7 @@ impl<T: Testbed> Robot<'_, T> {
         };
         // Predecessors one at a time, each with its own bounded wait (tolerant), so a
         // skipped slot does not eat into the wait for the next one.
+        let waiting = trace::span("wait", Some(round));
         for &s in &before {
             let arrived = self.wait(
                 t,
@@ -131,11 +135,15 @@ impl<T: Testbed> Robot<'_, T> {
                 self.inbox.counters.skipped += 1;
             }
         }
+        drop(waiting);
         done.t_recv_ns = monotonic_ns();
         let received: Vec<AnticipatedMessage<PlanOf<T>>> =
             before.iter().filter_map(|&s| self.received(round, s)).collect();
         self.check_proper();
-        let c = self.agent.plan(&received);
+        let c = {
+            let _span = trace::span("planning", Some(round));
+            self.agent.plan(&received)
+        };
         // Plans refused for the pooled limits (the same rule as in-process).
         self.inbox.counters.rejected += self.agent.member.take_refused_plans();
         if coordinated {
@@ -221,6 +229,7 @@ impl<T: Testbed> Robot<'_, T> {
 
     /// Act for the round's steps with the world.
     fn act_phase(&mut self, t: &mut dyn Transport, round: u32, t0: u32) -> Result<(), RuntimeError> {
+        let _span = trace::span("act", Some(round));
         let timing = T::timing(self.spec.config());
         let (id, team) = (self.id as u16, self.spec.team());
         for tt in t0..(t0 + timing.period).min(timing.horizon) {
@@ -265,6 +274,7 @@ impl<T: Testbed> Robot<'_, T> {
 
     /// Fuse the realized messages of every active robot.
     fn fuse_phase(&mut self, t: &mut dyn Transport, round: u32, local: u32, order: &[u16]) -> Result<(), RuntimeError> {
+        let _span = trace::span("fusion", Some(round));
         let id = self.id as u16;
         let others: Vec<u16> = order.iter().copied().filter(|&r| r != id).collect();
         let phase = self.spec.phase_timeout();

@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use super::super::RuntimeError;
 use super::super::protocol::{Body, Kind};
+use super::super::trace;
 use super::super::transport::Transport;
 use super::{Entries, Robot, publish_block};
 use crate::family::{ConjugateFamily, SparseVec};
@@ -136,6 +137,7 @@ impl<T: Testbed> Robot<'_, T> {
         if self.last_request.is_none_or(|at| at.elapsed() >= REQUEST_RETRY) {
             let missing = self.missing(REQUEST_MAX, true);
             if !missing.is_empty() {
+                let _span = trace::span("repair", Some(self.inbox.current_round));
                 let mut meta = self.meta(BlockKind::Request, self.id as u16, self.inbox.current_round);
                 // Round numbers need every bit: requests always travel in f64.
                 meta.encoding = Encoding::F64;
@@ -154,6 +156,7 @@ impl<T: Testbed> Robot<'_, T> {
         let Some(local) = self.local(round) else {
             return Ok(());
         };
+        let _span = trace::span("repair", Some(round));
         let id = IncrementId::realized(sender, local);
         if let Some(inc) = self.agent.member.ledger().get(&id).cloned() {
             let meta = self.meta(BlockKind::Realized, sender, round);

@@ -20,7 +20,7 @@ mod report;
 mod server;
 mod watch;
 
-pub use report::{EpisodeReport, Histograms, KindStats, Resilience, WorldReport, resilience_summary};
+pub use report::{EpisodeReport, Histograms, KindStats, Resilience, Sample, WorldReport, resilience_summary};
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
@@ -39,6 +39,9 @@ use watch::Watch;
 fn end_round<T: Testbed>(r: &mut Remote<'_, '_, T>, info: &RoundInfo) -> Result<(), RuntimeError> {
     let sv = &mut *r.sv;
     let round = sv.spec.global_round(sv.episode, info.round);
+    // Closes the round's span, opened at its start (drops after "round end").
+    let _round = super::trace::closing();
+    let _span = super::trace::span("round end", Some(round));
     let alive = sv.alive();
     let done = sv.collect(
         r.t,
@@ -103,6 +106,7 @@ fn handshake<T: Testbed>(
     referee: &Referee<T>,
 ) -> Result<(), RuntimeError> {
     let spec = sv.spec;
+    let _span = super::trace::span("handshake", None);
     let n = spec.robots();
     let team = spec.team();
     let deadline = Instant::now() + spec.startup_timeout();
@@ -198,6 +202,7 @@ pub fn run_world_watched<T: Testbed>(
     let mut episodes = Vec::with_capacity(spec.episodes().min(1 << 16) as usize);
     let mut total_rounds = 0u64;
     let mut interrupted = false;
+    let mut timeline = Vec::new();
     for e in 0..spec.episodes() {
         let mut referee = Referee::<T>::new(spec.config(), spec.seed(), spec.trial() + e);
         sv.episode = e;
@@ -228,6 +233,7 @@ pub fn run_world_watched<T: Testbed>(
         };
         total_rounds += u64::from(rounds);
         episodes.push(episode);
+        timeline.push(sample(&sv, episodes.len() as u64, total_rounds, began.elapsed()));
         progress(Progress {
             episodes: episodes.len() as u64,
             rounds: total_rounds,
@@ -259,7 +265,31 @@ pub fn run_world_watched<T: Testbed>(
         elapsed: began.elapsed(),
         resilience: res,
         interrupted,
+        timeline,
     })
+}
+
+/// Where the run stands after an episode.
+fn sample<T: Testbed>(sv: &Server<'_, T>, episodes: u64, rounds: u64, elapsed: Duration) -> Sample {
+    let mut robots = super::RobotCounters::default();
+    for m in &sv.members {
+        robots.add(&m.earlier);
+        robots.add(&m.current);
+    }
+    Sample {
+        elapsed_s: elapsed.as_secs_f64(),
+        episodes,
+        rounds,
+        crashes: sv.res.crashes,
+        recoveries: sv.res.recoveries,
+        requests: sv.w.requests_seen,
+        retransmitted: sv.w.retransmitted_seen,
+        archive_answers: sv.res.archive_answers,
+        dropped: robots.dropped,
+        delayed: robots.delayed,
+        duplicated: robots.duplicated,
+        skipped: robots.skipped,
+    }
 }
 
 /// End of an episode: every live robot finishes its repair and reports its belief; the
@@ -274,6 +304,7 @@ fn end_episode<T: Testbed>(
 ) -> Result<EpisodeReport, RuntimeError> {
     let spec = sv.spec;
     let end_round = spec.global_round(e, spec.rounds());
+    let _span = super::trace::span("end of episode", Some(end_round));
     sv.w.current_round = end_round;
     let alive = sv.alive();
     for &i in &alive {

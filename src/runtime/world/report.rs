@@ -103,6 +103,38 @@ pub struct WorldReport {
     pub resilience: Resilience,
     /// The run was stopped by SIGINT or SIGTERM: `episodes` holds those that completed.
     pub interrupted: bool,
+    /// The run's course, one sample after each episode (faults and repairs over time).
+    pub timeline: Vec<Sample>,
+}
+
+/// Where a run stood after an episode: cumulative counts since the handshake.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Sample {
+    /// Seconds since the handshake.
+    pub elapsed_s: f64,
+    /// Episodes completed.
+    pub episodes: u64,
+    /// Rounds completed.
+    pub rounds: u64,
+    /// Robots presumed dead.
+    pub crashes: u64,
+    /// Robots admitted again.
+    pub recoveries: u64,
+    /// Repair request blocks the world saw.
+    pub requests: u64,
+    /// Retransmitted blocks the world saw.
+    pub retransmitted: u64,
+    /// Blocks the world republished from its archive.
+    pub archive_answers: u64,
+    /// Blocks the robots' fault injectors lost, delayed and duplicated (as last
+    /// reported by each robot process).
+    pub dropped: u64,
+    /// See `dropped`.
+    pub delayed: u64,
+    /// See `dropped`.
+    pub duplicated: u64,
+    /// Anticipated slots the robots skipped (a predecessor's message did not come in time).
+    pub skipped: u64,
 }
 
 /// What the world saw of faults and repair over a run.

@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use super::super::protocol::{Body, Kind, Manifest, Message, RobotCounters, RoundStart, Start, Step, monotonic_ns};
+use super::super::trace;
 use super::super::transport::{Addressee, Topic, Transport};
 use super::super::{RuntimeError, TeamSpec};
 use super::report::Resilience;
@@ -268,8 +269,11 @@ impl<T: Testbed> Parties<T> for Remote<'_, '_, T> {
         let world = referee.world();
         let n = sv.members.len();
         sv.res.skipped_slots += (0..n).filter(|&i| world.is_active(i) && !sv.members[i].alive).count() as u64;
-        self.round_start = monotonic_ns();
         let round = sv.spec.global_round(sv.episode, info.round);
+        // The round's span closes at the end of `end_round`.
+        trace::begin("round", Some(round));
+        let _span = trace::span("round start", Some(round));
+        self.round_start = monotonic_ns();
         let order: Vec<u16> = info.order.iter().map(|&r| r as u16).collect();
         for i in sv.alive() {
             let body = Body::RoundStart(RoundStart {
@@ -285,6 +289,7 @@ impl<T: Testbed> Parties<T> for Remote<'_, '_, T> {
     fn act(&mut self, t: u32, acting: &[usize]) -> Result<Vec<(usize, T::Action)>, RuntimeError> {
         let round = self.global(t / T::timing(self.sv.spec.config()).period);
         let from: Vec<u16> = acting.iter().map(|&i| i as u16).collect();
+        let waiting = trace::span("wait", Some(round));
         let got = self.sv.collect(
             self.t,
             &|| format!("action for step {t}"),
@@ -293,6 +298,7 @@ impl<T: Testbed> Parties<T> for Remote<'_, '_, T> {
             round,
             &|c| matches!(c.body, Body::Act { t: x, .. } if x == t),
         )?;
+        drop(waiting);
         self.step_start = Some(Instant::now());
         Ok(got
             .into_iter()
@@ -305,6 +311,7 @@ impl<T: Testbed> Parties<T> for Remote<'_, '_, T> {
 
     fn observe(&mut self, t: u32, outcomes: &[(usize, Outcome<T::Obs>)]) -> Result<(), RuntimeError> {
         let round = self.global(t / T::timing(self.sv.spec.config()).period);
+        let _span = trace::span("act", Some(round));
         for (i, out) in outcomes {
             let body = Body::Step(Step {
                 t,
