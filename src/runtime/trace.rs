@@ -15,18 +15,20 @@
 //! is one relaxed atomic load and returns (no allocation, no clock read). A process
 //! records on the thread that runs its party (one per process in a team).
 //!
-//! A part file is JSON lines, written through a 64 KiB buffer that is also written out
+//! A part file is a JSON header line and then fixed-size binary records (so that
+//! recording a span is two clock reads and two 20-byte copies), written through a
+//! 64 KiB buffer that is also written out
 //! every 250 ms, when the process begins to wait or between rounds. A robot killed in a soak leaves a part
-//! cut anywhere, its last line possibly half-written: the merger drops a
-//! line that does not parse and everything after it, and **closes** the spans the part
+//! cut anywhere, its last record possibly half-written: the merger drops a
+//! partial record, and **closes** the spans the part
 //! left open at the last timestamp it recorded, marking them (`args.unfinished`), so the
 //! timeline shows what the robot was doing when it died. Receipts whose publish is not
 //! in any part (the publisher's buffered tail was lost with it) get no arrow.
 
 use std::cell::RefCell;
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 use std::fs::File;
-use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -43,6 +45,35 @@ thread_local! {
 
 /// Marks "no round" in a span.
 const NO_ROUND: u32 = u32::MAX;
+
+/// A part file is a JSON header line, then records of this many bytes, little-endian:
+/// timestamp (u64 ns), operation (u8: 0 begin, 1 end, 2 begin of a message span, 3 end
+/// of a message span), span name (u8, an index into [`NAMES`]), message class (u8: `b`,
+/// `c`, `a`, or 0), message kind code (u8), sender or robot (u16), 2 bytes of zeros, and
+/// the round (u32: the span's, or the message's). Binary, so that recording costs a
+/// clock read and a 20-byte copy; the merger writes the JSON.
+const RECORD: usize = 20;
+
+/// The span names a record can carry (by index).
+const NAMES: [&str; 13] = [
+    "span",
+    "round",
+    "round start",
+    "wait",
+    "planning",
+    "publish",
+    "receive",
+    "act",
+    "fusion",
+    "repair",
+    "round end",
+    "end of episode",
+    "handshake",
+];
+
+fn name_id(name: &str) -> u8 {
+    NAMES.iter().position(|n| *n == name).map_or(0, |k| k as u8)
+}
 
 struct Recorder {
     out: BufWriter<File>,
@@ -77,11 +108,26 @@ impl Recorder {
         }
     }
 
-    fn line(&mut self, args: std::fmt::Arguments<'_>) {
+    /// Append one record (see [`RECORD`]).
+    fn record(&mut self, ts: u64, op: u8, name: u8, key: Option<&Key>, round: u32) {
         if self.failed {
             return;
         }
-        if let Err(e) = self.out.write_fmt(args).and_then(|()| self.out.write_all(b"\n")) {
+        let mut rec = [0u8; RECORD];
+        rec[..8].copy_from_slice(&ts.to_le_bytes());
+        rec[8] = op;
+        rec[9] = name;
+        let round = match key {
+            Some(k) => {
+                rec[10] = k.c as u8;
+                rec[11] = k.k;
+                rec[12..14].copy_from_slice(&k.a.to_le_bytes());
+                k.r
+            }
+            None => round,
+        };
+        rec[16..20].copy_from_slice(&round.to_le_bytes());
+        if let Err(e) = self.out.write_all(&rec) {
             self.failed = true;
             tracing::warn!(
                 "trace: writing {} failed ({e}); this process records no more",
@@ -159,9 +205,7 @@ pub fn begin(name: &'static str, round: Option<u32>) {
             r.top_message = matches!(name, "publish" | "receive");
         }
         r.depth += 1;
-        r.line(format_args!(
-            r#"{{"ph":"B","ts":{ts},"name":"{name}","round":{round}}}"#
-        ));
+        r.record(ts, 0, name_id(name), None, round);
         // About to block: a good moment to write out (and a process killed while it
         // waits leaves its open spans in the part).
         if name == "wait" {
@@ -174,7 +218,7 @@ pub fn begin(name: &'static str, round: Option<u32>) {
 pub fn end() {
     with(|r| {
         let ts = monotonic_ns();
-        r.line(format_args!(r#"{{"ph":"E","ts":{ts}}}"#));
+        r.record(ts, 1, 0, None, NO_ROUND);
         r.depth = r.depth.saturating_sub(1);
         if r.depth == 0 && !r.top_message {
             r.flush_if_due(ts);
@@ -212,7 +256,7 @@ pub fn closing() -> Span {
 /// The identity of a message, as publisher and receiver both read it from its header:
 /// class (`b` block, `c` world → robot, `a` robot → world), kind code, sender of a
 /// block or robot of a control message, round.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 struct Key {
     c: char,
     k: u8,
@@ -260,21 +304,32 @@ fn kind_name(k: &Key) -> &'static str {
     }
 }
 
-fn message(ph: &str, k: &Key) {
+/// A message's line: the begin of a receive span (the message is known before it is
+/// handed on) or the end of a publish span (known once it is written), with its
+/// identity. `ph` is "B" or "E".
+fn message(ph: &str, m: &'static str, k: &Key) {
     with(|r| {
         let ts = monotonic_ns();
-        let name = kind_name(k);
-        let Key { c, k, a, r: round } = *k;
-        r.line(format_args!(
-            r#"{{"ph":"{ph}","ts":{ts},"name":"{name}","c":"{c}","k":{k},"a":{a},"r":{round}}}"#
-        ));
+        if ph == "B" {
+            if r.depth == 0 {
+                r.top_message = true;
+            }
+            r.depth += 1;
+        }
+        r.record(ts, if ph == "B" { 2 } else { 3 }, name_id(m), Some(k), NO_ROUND);
+        if ph == "E" {
+            r.depth = r.depth.saturating_sub(1);
+            if r.depth == 0 && !r.top_message {
+                r.flush_if_due(ts);
+            }
+        }
     });
 }
 
 /// A transport that records a publish span for every message it sends and a receive
-/// span for every message it hands on, with the message's identity for the flow arrows.
-/// A process wraps its transport in it only when it records, so a run without a trace
-/// pays nothing.
+/// span for every message it hands on, with the message's identity for the flow arrows
+/// (two clock reads and two lines per message). A process wraps its transport in it
+/// only when it records, so a run without a trace pays nothing.
 pub struct Traced<'a>(pub &'a mut dyn Transport);
 
 impl Traced<'_> {
@@ -296,10 +351,10 @@ impl Traced<'_> {
             Some(to) => self.0.publish_to(topic, to, len, &mut fill_and_read),
             None => self.0.publish(topic, len, &mut fill_and_read),
         };
-        if let (Ok(()), Some(k)) = (&r, id) {
-            message("pub", &k);
+        match (&r, id) {
+            (Ok(()), Some(k)) => message("E", "publish", &k),
+            _ => end(),
         }
-        end();
         r
     }
 }
@@ -321,9 +376,9 @@ impl Transport for Traced<'_> {
 
     fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
         self.0.poll(timeout, &mut |topic, bytes| {
-            begin("receive", None);
-            if let Some(k) = key(topic, bytes) {
-                message("rcv", &k);
+            match key(topic, bytes) {
+                Some(k) => message("B", "receive", &k),
+                None => begin("receive", None),
             }
             on(topic, bytes);
             end();
@@ -335,12 +390,12 @@ impl Transport for Traced<'_> {
     }
 }
 
-/// The part file of a process in a run's trace directory: `world.jsonl`, or
-/// `robot-<id>-<pid>.jsonl` (a restarted robot writes a part of its own).
+/// The part file of a process in a run's trace directory: `world.part`, or
+/// `robot-<id>-<pid>.part` (a restarted robot writes a part of its own).
 pub fn part_path(dir: &Path, robot: Option<usize>) -> PathBuf {
     match robot {
-        None => dir.join("world.jsonl"),
-        Some(i) => dir.join(format!("robot-{i}-{}.jsonl", std::process::id())),
+        None => dir.join("world.part"),
+        Some(i) => dir.join(format!("robot-{i}-{}.part", std::process::id())),
     }
 }
 
@@ -369,22 +424,15 @@ struct Header {
     pid: u32,
 }
 
-#[derive(serde::Deserialize)]
+/// A record of a part, decoded.
 struct Line {
-    ph: String,
+    ph: &'static str,
     ts: u64,
-    #[serde(default)]
-    name: String,
-    #[serde(default)]
+    name: &'static str,
+    /// A span's round (not a message span's).
     round: Option<u32>,
-    #[serde(default)]
-    c: Option<char>,
-    #[serde(default)]
-    k: u8,
-    #[serde(default)]
-    a: u16,
-    #[serde(default)]
-    r: u32,
+    /// A message span's message.
+    key: Option<Key>,
 }
 
 struct Part {
@@ -394,28 +442,37 @@ struct Part {
 }
 
 fn read_part(path: &Path) -> std::io::Result<Option<Part>> {
-    let mut lines = BufReader::new(File::open(path)?).lines();
-    let Some(Ok(first)) = lines.next() else {
+    let bytes = std::fs::read(path)?;
+    let Some(nl) = bytes.iter().position(|&b| b == b'\n') else {
         return Ok(None);
     };
-    let Ok(header) = serde_json::from_str::<Header>(&first) else {
+    let Ok(header) = serde_json::from_slice::<Header>(&bytes[..nl]) else {
         return Ok(None);
     };
-    let mut out = Vec::new();
-    let mut truncated = false;
-    for l in lines {
-        match l.ok().and_then(|l| serde_json::from_str::<Line>(&l).ok()) {
-            Some(x) => out.push(x),
-            None => {
-                truncated = true;
-                break;
-            }
-        }
+    let body = &bytes[nl + 1..];
+    let mut lines = Vec::with_capacity(body.len() / RECORD);
+    for rec in body.chunks_exact(RECORD) {
+        let ts = u64::from_le_bytes(rec[..8].try_into().expect("8 bytes"));
+        let (op, name) = (rec[8], NAMES.get(usize::from(rec[9])).copied().unwrap_or("span"));
+        let round = u32::from_le_bytes(rec[16..20].try_into().expect("4 bytes"));
+        let key = (op >= 2).then(|| Key {
+            c: char::from(rec[10]),
+            k: rec[11],
+            a: u16::from_le_bytes([rec[12], rec[13]]),
+            r: round,
+        });
+        lines.push(Line {
+            ph: if op % 2 == 0 { "B" } else { "E" },
+            ts,
+            name,
+            round: key.is_none().then_some(round),
+            key,
+        });
     }
     Ok(Some(Part {
         header,
-        lines: out,
-        truncated,
+        lines,
+        truncated: body.len() % RECORD != 0,
     }))
 }
 
@@ -424,7 +481,7 @@ pub fn merge(dir: &Path, out: &Path, run: &str) -> std::io::Result<MergeStats> {
     let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)?
         .flatten()
         .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
+        .filter(|p| p.extension().is_some_and(|x| x == "part"))
         .collect();
     paths.sort();
     let mut parts = Vec::new();
@@ -438,6 +495,44 @@ pub fn merge(dir: &Path, out: &Path, run: &str) -> std::io::Result<MergeStats> {
     Ok(stats)
 }
 
+/// A publish or receive span of a part: (part, line of its end), its message's
+/// identity and kind name, and the middle of the span (µs before the shift), where its
+/// flow event goes.
+struct Msg {
+    part: usize,
+    end_line: usize,
+    publish: bool,
+    key: Key,
+    name: &'static str,
+    mid: u64,
+}
+
+/// The message spans of a part, from begin and end lines matched by nesting.
+fn messages(i: usize, p: &Part) -> Vec<Msg> {
+    let mut out = Vec::new();
+    let mut open: Vec<&Line> = Vec::new();
+    for (j, l) in p.lines.iter().enumerate() {
+        match l.ph {
+            "B" => open.push(l),
+            "E" => {
+                let Some(b) = open.pop() else { continue };
+                if let Some(key) = l.key.or(b.key) {
+                    out.push(Msg {
+                        part: i,
+                        end_line: j,
+                        publish: b.name == "publish",
+                        key,
+                        name: kind_name(&key),
+                        mid: b.ts + (l.ts.saturating_sub(b.ts)) / 2,
+                    });
+                }
+            }
+            _ => {}
+        }
+    }
+    out
+}
+
 /// The merged trace of `parts`, counting into `stats`.
 fn render(parts: &[Part], run: &str, stats: &mut MergeStats) -> std::io::Result<String> {
     use serde_json::{Value, json};
@@ -449,53 +544,35 @@ fn render(parts: &[Part], run: &str, stats: &mut MergeStats) -> std::io::Result<
         .min()
         .unwrap_or(0);
     let us = |ts: u64| (ts.saturating_sub(t0)) as f64 / 1e3;
+    let msgs: Vec<Msg> = parts.iter().enumerate().flat_map(|(i, p)| messages(i, p)).collect();
     // Every publish of a message identity, by time: a receipt's arrow starts at the
-    // latest publish of its identity at or before it (a retransmission, if any).
+    // latest publish of its identity before it (a retransmission, if any).
     let mut published: HashMap<Key, Vec<(u64, usize)>> = HashMap::new();
-    for (i, p) in parts.iter().enumerate() {
-        for l in p.lines.iter().filter(|l| l.ph == "pub") {
-            if let Some(c) = l.c {
-                let k = Key {
-                    c,
-                    k: l.k,
-                    a: l.a,
-                    r: l.r,
-                };
-                published.entry(k).or_default().push((l.ts, i));
-            }
-        }
+    for (n, m) in msgs.iter().enumerate().filter(|(_, m)| m.publish) {
+        published.entry(m.key).or_default().push((m.mid, n));
     }
     for v in published.values_mut() {
         v.sort_unstable();
     }
-    // Flow starts to emit, per (part, publish ts, key): the flow ids.
-    let mut starts: BTreeMap<(usize, u64, Key), Vec<u64>> = BTreeMap::new();
-    let mut ends: BTreeMap<(usize, usize), u64> = BTreeMap::new();
+    // Flow events by (part, end line of the span): (id, start or end).
+    let mut flows: HashMap<(usize, usize), Vec<(u64, bool)>> = HashMap::new();
     let mut next_id = 1u64;
-    for (i, p) in parts.iter().enumerate() {
-        for (j, l) in p.lines.iter().enumerate().filter(|(_, l)| l.ph == "rcv") {
-            let Some(c) = l.c else { continue };
-            let k = Key {
-                c,
-                k: l.k,
-                a: l.a,
-                r: l.r,
-            };
-            let from = published.get(&k).and_then(|v| {
-                let n = v.partition_point(|&(ts, _)| ts <= l.ts);
-                n.checked_sub(1).map(|m| v[m])
-            });
-            match from {
-                Some((ts, src)) if src != i => {
-                    starts.entry((src, ts, k)).or_default().push(next_id);
-                    ends.insert((i, j), next_id);
-                    next_id += 1;
-                    stats.flows += 1;
-                }
-                _ => stats.unmatched_receipts += 1,
+    for m in msgs.iter().filter(|m| !m.publish) {
+        let from = published.get(&m.key).and_then(|v| {
+            let n = v.partition_point(|&(ts, _)| ts <= m.mid);
+            n.checked_sub(1).map(|k| v[k].1)
+        });
+        match from.map(|n| &msgs[n]) {
+            Some(src) if src.part != m.part => {
+                flows.entry((src.part, src.end_line)).or_default().push((next_id, true));
+                flows.entry((m.part, m.end_line)).or_default().push((next_id, false));
+                next_id += 1;
+                stats.flows += 1;
             }
+            _ => stats.unmatched_receipts += 1,
         }
     }
+    let by_end: HashMap<(usize, usize), &Msg> = msgs.iter().map(|m| ((m.part, m.end_line), m)).collect();
     // Tracks: pid orders the processes (world first), tid is the OS process.
     let mut events: Vec<(u64, Value)> = Vec::new();
     let mut meta: Vec<Value> = Vec::new();
@@ -514,22 +591,19 @@ fn render(parts: &[Part], run: &str, stats: &mut MergeStats) -> std::io::Result<
             format!("pid {tid}")
         };
         meta.push(json!({"ph":"M","name":"thread_name","pid":pid,"tid":tid,"args":{"name":thread}}));
-        let mut open: Vec<(&str, Option<u32>)> = Vec::new();
-        let mut pending_name: Option<&str> = None;
+        // Open spans: (name, index of the begin event).
+        let mut open: Vec<(String, usize)> = Vec::new();
         let mut last = 0u64;
         for (j, l) in p.lines.iter().enumerate() {
             last = last.max(l.ts);
             let ts = us(l.ts);
-            match l.ph.as_str() {
+            match l.ph {
                 "B" => {
-                    let round = l.round.filter(|&r| r != NO_ROUND);
-                    open.push((l.name.as_str(), round));
-                    // A publish or receive span is named after its message, known only
-                    // once the message is read: the name is set when the record comes.
                     let mut args = serde_json::Map::new();
-                    if let Some(r) = round {
+                    if let Some(r) = l.round.filter(|&r| r != NO_ROUND) {
                         args.insert("round".into(), json!(r));
                     }
+                    open.push((l.name.to_string(), events.len()));
                     events.push((
                         l.ts,
                         json!({"ph":"B","name":l.name,"cat":"fedaif","ts":ts,"pid":pid,"tid":tid,"args":args}),
@@ -537,52 +611,32 @@ fn render(parts: &[Part], run: &str, stats: &mut MergeStats) -> std::io::Result<
                     stats.spans += 1;
                 }
                 "E" => {
-                    if let Some((name, _)) = open.pop() {
-                        let name = if matches!(name, "publish" | "receive") {
-                            pending_name.take().map_or(name.to_string(), |n| format!("{name} {n}"))
-                        } else {
-                            name.to_string()
-                        };
-                        events.push((
-                            l.ts,
-                            json!({"ph":"E","name":name,"cat":"fedaif","ts":ts,"pid":pid,"tid":tid}),
-                        ));
-                    }
-                }
-                "pub" | "rcv" => {
-                    pending_name = Some(l.name.as_str());
-                    let Some(c) = l.c else { continue };
-                    let k = Key {
-                        c,
-                        k: l.k,
-                        a: l.a,
-                        r: l.r,
-                    };
-                    if l.ph == "pub" {
-                        for id in starts.get(&(i, l.ts, k)).into_iter().flatten() {
-                            events.push((
-                                l.ts,
-                                json!({"ph":"s","name":"message","cat":"flow","id":id,"ts":ts,"pid":pid,"tid":tid}),
-                            ));
-                        }
-                    } else if let Some(id) = ends.get(&(i, j)) {
-                        events.push((l.ts, json!({"ph":"f","bp":"e","name":"message","cat":"flow","id":id,"ts":ts,"pid":pid,"tid":tid})));
-                    }
-                    // The span's name and arguments: the message.
-                    if let Some((_, v)) = events
-                        .iter_mut()
-                        .rev()
-                        .find(|(_, v)| v["ph"] == "B" && v["pid"] == pid && v["tid"] == tid)
-                    {
+                    let Some((mut name, b)) = open.pop() else { continue };
+                    // A message span is named after its message, known at its end.
+                    if let Some(m) = by_end.get(&(i, j)) {
+                        let (kind, mid, Key { c, a, r, .. }) = (m.name, m.mid, m.key);
+                        name = format!("{name} {kind}");
+                        let v = &mut events[b].1;
+                        v["name"] = json!(name);
                         v["args"]["message"] = json!(format!(
-                            "{} {} of {} {}, round {}",
-                            if c == 'b' { "block" } else { "control" },
-                            l.name,
+                            "{} {kind} of {} {a}, round {r}",
+                            if c == 'b' { "block" } else { "control message" },
                             if c == 'b' { "sender" } else { "robot" },
-                            l.a,
-                            l.r
                         ));
+                        for &(id, start) in flows.get(&(i, j)).into_iter().flatten() {
+                            let ph = if start { "s" } else { "f" };
+                            let mut f =
+                                json!({"ph":ph,"name":"message","cat":"flow","id":id,"ts":us(mid),"pid":pid,"tid":tid});
+                            if !start {
+                                f["bp"] = json!("e");
+                            }
+                            events.push((mid, f));
+                        }
                     }
+                    events.push((
+                        l.ts,
+                        json!({"ph":"E","name":name,"cat":"fedaif","ts":ts,"pid":pid,"tid":tid}),
+                    ));
                 }
                 _ => {}
             }
@@ -594,23 +648,6 @@ fn render(parts: &[Part], run: &str, stats: &mut MergeStats) -> std::io::Result<
                 last,
                 json!({"ph":"E","name":name,"cat":"fedaif","ts":us(last),"pid":pid,"tid":tid,"args":{"unfinished":true}}),
             ));
-        }
-    }
-    // B events carry the generic name until here: rename publish/receive spans after
-    // their closing event's name so both ends agree.
-    let mut stacks: HashMap<(u64, u64), Vec<usize>> = HashMap::new();
-    for idx in 0..events.len() {
-        let v = &events[idx].1;
-        let track = (v["pid"].as_u64().unwrap_or(0), v["tid"].as_u64().unwrap_or(0));
-        match v["ph"].as_str() {
-            Some("B") => stacks.entry(track).or_default().push(idx),
-            Some("E") => {
-                if let Some(b) = stacks.get_mut(&track).and_then(|s| s.pop()) {
-                    let name = events[idx].1["name"].clone();
-                    events[b].1["name"] = name;
-                }
-            }
-            _ => {}
         }
     }
     events.sort_by_key(|(ts, _)| *ts);
@@ -638,53 +675,50 @@ fn render(parts: &[Part], run: &str, stats: &mut MergeStats) -> std::io::Result<
 mod tests {
     use super::*;
 
-    fn write(dir: &Path, name: &str, text: &str) {
-        std::fs::write(dir.join(name), text).unwrap();
-    }
-
-    /// Two parts: flows join a publish and its receipt by identity; a part cut mid-line
-    /// (a killed robot) has its open spans closed and its last line dropped.
+    /// Two parts recorded by the recorder on two threads: the merger joins a publish
+    /// and its receipt by identity; a part cut mid-record (a killed robot) has its
+    /// partial record dropped and its open spans closed.
     #[test]
     fn merge_pairs_flows_and_closes_a_killed_part() {
         let dir = std::env::temp_dir().join(format!("fedaif-trace-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        write(
-            &dir,
-            "world.jsonl",
-            concat!(
-                r#"{"fedaif_trace_part":1,"party":"world","index":0,"pid":10,"start_ns":0}"#,
-                "\n",
-                r#"{"ph":"B","ts":1000,"name":"round","round":0}"#,
-                "\n",
-                r#"{"ph":"B","ts":1100,"name":"publish","round":4294967295}"#,
-                "\n",
-                r#"{"ph":"pub","ts":1150,"name":"RoundStart","c":"c","k":3,"a":0,"r":0}"#,
-                "\n",
-                r#"{"ph":"E","ts":1200}"#,
-                "\n",
-                r#"{"ph":"E","ts":9000}"#,
-                "\n"
-            ),
-        );
-        write(
-            &dir,
-            "robot-0-11.jsonl",
-            concat!(
-                r#"{"fedaif_trace_part":1,"party":"robot 0","index":1,"pid":11,"start_ns":0}"#,
-                "\n",
-                r#"{"ph":"B","ts":1300,"name":"receive","round":4294967295}"#,
-                "\n",
-                r#"{"ph":"rcv","ts":1310,"name":"RoundStart","c":"c","k":3,"a":0,"r":0}"#,
-                "\n",
-                r#"{"ph":"E","ts":1320}"#,
-                "\n",
-                r#"{"ph":"B","ts":1400,"name":"round","round":0}"#,
-                "\n",
-                r#"{"ph":"B","ts":1500,"name":"planning","round":0}"#,
-                "\n",
-                r#"{"ph":"E","ts":16"#
-            ),
-        );
+        let key = Key {
+            c: 'c',
+            k: 3,
+            a: 0,
+            r: 0,
+        };
+        let d = dir.clone();
+        std::thread::spawn(move || {
+            start(&d.join("world.part"), "world", 0).unwrap();
+            assert!(enabled());
+            begin("round", Some(0));
+            begin("publish", None);
+            message("E", "publish", &key);
+            end();
+            finish().unwrap();
+        })
+        .join()
+        .unwrap();
+        let robot = dir.join("robot-0-11.part");
+        let r = robot.clone();
+        std::thread::spawn(move || {
+            start(&r, "robot 0", 1).unwrap();
+            message("B", "receive", &key);
+            end();
+            begin("round", Some(0));
+            let _planning = span("planning", Some(0));
+            finish().unwrap();
+        })
+        .join()
+        .unwrap();
+        // Killed while writing a record.
+        std::fs::OpenOptions::new()
+            .append(true)
+            .open(&robot)
+            .unwrap()
+            .write_all(&[1, 2, 3, 4, 5, 6, 7])
+            .unwrap();
         let out = dir.join("trace.json");
         let stats = merge(&dir, &out, "test").unwrap();
         assert_eq!(stats.parts, 2);
@@ -710,11 +744,11 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
-    /// Off, a span is a no-op.
+    /// Off (this thread never started), nothing is recorded.
     #[test]
     fn off_records_nothing() {
         assert!(!enabled());
-        let s = span("x", None);
-        assert!(!s.0);
+        let _s = span("x", None);
+        assert!(finish().is_ok());
     }
 }
