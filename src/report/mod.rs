@@ -536,7 +536,9 @@ pub struct TraceSpan {
 /// process tracks.
 pub fn trace_spans(trace: &Value) -> (Vec<TraceSpan>, BTreeMap<u64, String>) {
     let mut names = BTreeMap::new();
-    let mut open: BTreeMap<(u64, u64), Vec<(String, f64, Option<u64>)>> = BTreeMap::new();
+    // Open spans per (pid, tid): name, start, round.
+    type Open = Vec<(String, f64, Option<u64>)>;
+    let mut open: BTreeMap<(u64, u64), Open> = BTreeMap::new();
     let mut spans = Vec::new();
     for e in trace["traceEvents"].as_array().into_iter().flatten() {
         let (pid, tid) = (e["pid"].as_u64().unwrap_or(0), e["tid"].as_u64().unwrap_or(0));

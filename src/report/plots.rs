@@ -333,6 +333,7 @@ fn check(name: &str, charts: &[Chart]) -> Result<(), FigureError> {
 }
 
 /// Draw into `stem.png` and `stem.svg` at `size`, with `paint` filling the drawing area.
+#[allow(clippy::type_complexity)] // one painter per backend, higher-ranked over its lifetime
 fn both(
     stem: &Path,
     size: (u32, u32),
@@ -672,7 +673,7 @@ mod tests {
                 ..Line::default()
             }],
         };
-        let (png, svg) = draw_charts(&dir.join("c"), "t", &[chart.clone()], (500, 400)).unwrap();
+        let (png, svg) = draw_charts(&dir.join("c"), "t", std::slice::from_ref(&chart), (500, 400)).unwrap();
         assert!(std::fs::metadata(png).unwrap().len() > 3000);
         assert!(std::fs::read_to_string(svg).unwrap().contains("<svg"));
         let bars = Bars {
