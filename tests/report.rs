@@ -478,3 +478,30 @@ fn the_report_renders_in_headless_chromium() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A trace or report directory that cannot be written is refused, naming it, before any
+/// process starts.
+#[test]
+fn unwritable_trace_and_report_paths_are_refused_before_the_team_starts() {
+    for (flag, path, says) in [
+        (
+            "--trace",
+            "/proc/no-such-dir/trace.json",
+            "--trace: creating the directory /proc/no-such-dir",
+        ),
+        (
+            "--out",
+            "/proc/version",
+            "--out: a file, not a directory: /proc/version",
+        ),
+    ] {
+        let run_id = format!("repbad-{}", std::process::id());
+        let (ok, _, err) = run(
+            &["team", "--run", &run_id, "--robots", "2", flag, path],
+            Duration::from_secs(30),
+        );
+        assert!(!ok, "{flag} {path} was accepted");
+        assert!(err.contains(says), "{flag}: {err}");
+        assert!(pids_with(&format!("--run {run_id}")).is_empty());
+    }
+}

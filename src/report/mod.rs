@@ -443,7 +443,10 @@ fn bench_figures(dir: &Path, ipc: &Value) -> Result<Vec<Figure>> {
         };
         let chart = Chart {
             title: "commitment chain of n processes, no-op planning, blocking".into(),
-            x: Axis::linear("team size n (processes)"),
+            x: Axis {
+                ticks: chains.iter().map(|c| (f(&c["n"]), c["n"].to_string())).collect(),
+                ..Axis::linear("team size n (processes)")
+            },
             y: Axis::linear("latency (µs)"),
             lines: vec![
                 line("chain", "p50_us", "whole chain, p50", 0, false),

@@ -149,7 +149,12 @@ pub fn short(v: f64) -> String {
     }
     let a = v.abs();
     let s = if a >= 1e6 {
-        return format!("{:.3e}", v).replace("e", "·10^");
+        // 1e6, 2.5e7: a mantissa of at most three digits.
+        let e = a.log10().floor() as i32;
+        let m = v / 10f64.powi(e);
+        let m = format!("{m:.2}");
+        let m = m.trim_end_matches('0').trim_end_matches('.');
+        return format!("{m}e{e}");
     } else if a >= 100.0 {
         format!("{v:.0}")
     } else if a >= 10.0 {
@@ -291,18 +296,37 @@ fn draw_chart<DB: DrawingBackend>(
             chart.draw_series(LineSeries::new(pts.clone(), style))?
         };
         if !l.name.is_empty() {
-            drawn
-                .label(l.name.as_str())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], col.stroke_width(2)));
+            // A dashed line's legend swatch is dashed too.
+            let gap = if l.dashed { 6 } else { 0 };
+            drawn.label(l.name.as_str()).legend(move |(x, y)| {
+                EmptyElement::at((x, y))
+                    + PathElement::new(vec![(0, 0), (8, 0)], col.stroke_width(2))
+                    + PathElement::new(vec![(8 + gap, 0), (22, 0)], col.stroke_width(2))
+            });
         }
         if l.markers {
             chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, col.filled())))?;
         }
     }
     if c.lines.iter().any(|l| !l.name.is_empty()) {
+        // The legend goes into the emptier of the upper-left and lower-right quarters.
+        let (xm, ym) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+        let count = |upper_left: bool| {
+            c.lines
+                .iter()
+                .flat_map(|l| l.points.iter())
+                .map(|p| (tr(c.x.log, p.0), tr(c.y.log, p.1)))
+                .filter(|&(x, y)| if upper_left { x < xm && y > ym } else { x > xm && y < ym })
+                .count()
+        };
+        let position = if count(true) <= count(false) {
+            SeriesLabelPosition::UpperLeft
+        } else {
+            SeriesLabelPosition::LowerRight
+        };
         chart
             .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
+            .position(position)
             .label_font(("sans-serif", 13))
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK.mix(0.4))
@@ -645,6 +669,8 @@ mod tests {
         assert_eq!(short(2.5), "2.5");
         assert_eq!(short(0.05), "0.05");
         assert_eq!(short(1000.0), "1000");
+        assert_eq!(short(1e6), "1e6");
+        assert_eq!(short(2.5e7), "2.5e7");
     }
 
     #[test]
