@@ -18,6 +18,7 @@ pub mod protocol;
 pub mod robot;
 pub mod secret;
 pub mod spec;
+pub mod trace;
 pub mod transport;
 pub mod world;
 
