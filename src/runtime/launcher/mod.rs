@@ -330,7 +330,15 @@ pub fn team_main(args: &LaunchArgs) -> Result<ExitCode> {
             let spec = a.team.spec::<T>()?;
             a.faults.config(&spec, 0)?;
             let out = a.record.prepare(&a.out)?;
-            launch(&spec, &a.faults, &out, &a.record, a.run.as_deref(), None, &a.team.wait_args())
+            launch(
+                &spec,
+                &a.faults,
+                &out,
+                &a.record,
+                a.run.as_deref(),
+                None,
+                &a.team.wait_args(),
+            )
         }
     }
     args.team.testbed()?.visit(L(args))
