@@ -71,7 +71,8 @@ pub enum FigureError {
     },
 }
 
-const PALETTE: [RGBColor; 10] = [
+/// The colours of series, in order (shared by every figure of the crate).
+pub(crate) const PALETTE: [RGBColor; 10] = [
     RGBColor(0x1f, 0x77, 0xb4),
     RGBColor(0xd6, 0x27, 0x28),
     RGBColor(0x2c, 0xa0, 0x2c),

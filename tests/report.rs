@@ -7,6 +7,7 @@
 
 mod common;
 use common::wait_with_deadline;
+use common::{exe, iox_files, pids_with};
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -17,54 +18,6 @@ use std::time::Duration;
 use serde_json::Value;
 
 static SERIAL: Mutex<()> = Mutex::new(());
-
-fn exe() -> &'static str {
-    env!("CARGO_BIN_EXE_fedaif")
-}
-
-/// fedaif's iceoryx2 files (as in `team_processes.rs`).
-fn iox_files() -> BTreeSet<PathBuf> {
-    let mut out = BTreeSet::new();
-    fn walk(p: &Path, out: &mut BTreeSet<PathBuf>) {
-        if let Ok(rd) = std::fs::read_dir(p) {
-            for e in rd.flatten() {
-                let path = e.path();
-                if path.is_dir() {
-                    walk(&path, out);
-                } else {
-                    out.insert(path);
-                }
-            }
-        }
-    }
-    walk(Path::new("/tmp/iceoryx2"), &mut out);
-    if let Ok(rd) = std::fs::read_dir("/dev/shm") {
-        for e in rd.flatten() {
-            let name = e.file_name().to_string_lossy().to_string();
-            if name.starts_with("fedaif_") && !name.ends_with("global_mgmt") {
-                out.insert(e.path());
-            }
-        }
-    }
-    out
-}
-
-/// Pids of this executable's processes whose command line mentions `needle`.
-fn pids_with(needle: &str) -> Vec<i32> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
-            continue;
-        };
-        if let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline")) {
-            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
-            if cmd.contains(needle) && cmd.contains(exe()) {
-                out.push(pid);
-            }
-        }
-    }
-    out
-}
 
 /// Run `fedaif ARGS` to its end within `limit`; returns (success, stdout, stderr).
 fn run(args: &[&str], limit: Duration) -> (bool, String, String) {

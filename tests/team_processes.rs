@@ -5,8 +5,8 @@
 
 mod common;
 use common::wait_with_deadline;
+use common::{exe, iox_files, pids_with};
 
-use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::Mutex;
@@ -17,55 +17,6 @@ use fedaif::experiment::rocksample::run_trial_traced;
 use fedaif::testbed::rocksample::RsConfig;
 
 static SERIAL: Mutex<()> = Mutex::new(());
-
-fn exe() -> &'static str {
-    env!("CARGO_BIN_EXE_fedaif")
-}
-
-/// The iceoryx2 files of fedaif: `/dev/shm/fedaif_*` and everything under the iceoryx2
-/// root, except the one global management file iceoryx2 keeps per prefix by design.
-fn iox_files() -> BTreeSet<PathBuf> {
-    fn walk(p: &Path, out: &mut BTreeSet<PathBuf>) {
-        if let Ok(rd) = std::fs::read_dir(p) {
-            for e in rd.flatten() {
-                let path = e.path();
-                if path.is_dir() {
-                    walk(&path, out);
-                } else {
-                    out.insert(path);
-                }
-            }
-        }
-    }
-    let mut out = BTreeSet::new();
-    walk(Path::new("/tmp/iceoryx2"), &mut out);
-    if let Ok(rd) = std::fs::read_dir("/dev/shm") {
-        for e in rd.flatten() {
-            let name = e.file_name().to_string_lossy().to_string();
-            if name.starts_with("fedaif_") && !name.ends_with("global_mgmt") {
-                out.insert(e.path());
-            }
-        }
-    }
-    out
-}
-
-/// Pids of the processes whose command line mentions `needle`.
-fn pids_with(needle: &str) -> Vec<i32> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
-            continue;
-        };
-        if let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline")) {
-            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
-            if cmd.contains(needle) && cmd.contains(exe()) {
-                out.push(pid);
-            }
-        }
-    }
-    out
-}
 
 /// Wait until `n` processes of run `run` are up (launcher, world and robots).
 fn wait_for_team(run: &str, n: usize) {
