@@ -357,8 +357,13 @@ fn a_robot_with_other_settings_is_refused_by_name() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let before = iox_files();
     let run = format!("mismatch-{}", std::process::id());
+    // Both share one secret (a file of this test's own, removed at the end).
+    let secret = std::env::temp_dir().join(format!("fedaif-test-{run}.secret"));
+    let _ = std::fs::remove_file(&secret);
+    let secret_arg = secret.to_str().unwrap();
     let mut world = Command::new(exe())
         .args(["world", "--run", &run, "--robots", "1", "--startup-timeout", "10"])
+        .args(["--secret", secret_arg])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -376,6 +381,8 @@ fn a_robot_with_other_settings_is_refused_by_name() {
             "7x12",
             "--startup-timeout",
             "5",
+            "--secret",
+            secret_arg,
         ])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -388,6 +395,7 @@ fn a_robot_with_other_settings_is_refused_by_name() {
     assert!(err.contains("robot 0 runs a different team configuration"), "{err}");
     let status = wait_with_deadline(&mut robot, Duration::from_secs(20), "the robot");
     assert!(!status.success());
+    std::fs::remove_file(&secret).expect("the world created the secret file");
     assert_eq!(iox_files(), before, "iceoryx2 files left behind");
 }
 
