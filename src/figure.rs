@@ -87,7 +87,9 @@ pub(crate) const PALETTE: [RGBColor; 10] = [
 
 const PANEL_SIZE: (u32, u32) = (520, 420);
 
-fn register_fonts() {
+/// Register the embedded fonts with plotters (once per process; every figure of the
+/// crate calls it).
+pub(crate) fn register_fonts() {
     static FONTS: Once = Once::new();
     FONTS.call_once(|| {
         // The embedded DejaVu fonts parse; a failure here is a broken build.

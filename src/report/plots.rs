@@ -4,27 +4,16 @@
 //! timeline of spans per process.
 
 use std::path::{Path, PathBuf};
-use std::sync::Once;
 
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::{DefaultFormatting, KeyPointHint, Ranged};
 use plotters::prelude::*;
 
-use crate::figure::{FigureError, PALETTE};
+use crate::figure::{FigureError, PALETTE, register_fonts};
 
 /// The colour of series `k`.
 pub fn color(k: usize) -> RGBColor {
     PALETTE[k % PALETTE.len()]
-}
-
-fn register_fonts() {
-    static FONTS: Once = Once::new();
-    FONTS.call_once(|| {
-        plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular())
-            .unwrap_or_else(|_| panic!("the embedded DejaVu Sans font does not parse"));
-        plotters::style::register_font("sans-serif", FontStyle::Bold, dejavu::sans::bold())
-            .unwrap_or_else(|_| panic!("the embedded DejaVu Sans Bold font does not parse"));
-    });
 }
 
 /// An axis: its label (with unit), logarithmic or not, and ticks `(value, label)` in
