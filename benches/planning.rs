@@ -10,6 +10,7 @@
 //! Run: `cargo bench --bench planning`; CI runs it once with `-- --test`.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use fedaif::family::gaussian::kernels::{Isa, use_isa};
 use std::hint::black_box;
 
 use fedaif::family::{ConjugateFamily, Finite, Gaussian, GaussianPlan};
@@ -226,6 +227,18 @@ fn monitoring_testbed(c: &mut Criterion) {
     g.bench_function("cp", |b| {
         b.iter(|| sequential_commitment(&fam, black_box(&eta), &[], &models, &[0, 1, 2], 0, &pc))
     });
+    g.finish();
+    // The same round with the dense kernels compiled for each instruction set this CPU
+    // runs (the same bits; `fedaif::family::gaussian::kernels`), in one run.
+    let mut g = c.benchmark_group("plan_round/monitoring_testbed_m144_n3_by_isa");
+    g.sample_size(10);
+    for isa in Isa::available() {
+        use_isa(Some(isa)).expect("an available instruction set");
+        g.bench_function(format!("{isa:?}"), |b| {
+            b.iter(|| sequential_commitment(&fam, black_box(&eta), &[], &models, &[0, 1, 2], 0, &pc))
+        });
+    }
+    use_isa(None).expect("the default");
     g.finish();
 }
 

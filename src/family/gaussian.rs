@@ -35,6 +35,8 @@ use thiserror::Error;
 
 use super::{ConjugateFamily, FamilyError, FamilyKind, SparseVec};
 
+pub mod kernels;
+
 /// Relative tolerance of the positive-semidefiniteness check in
 /// [`ConjugateFamily::check_increment`]: the smallest eigenvalue of an `s × s` precision
 /// block must be at least `−max(PSD_TOLERANCE, s · F32_ROUNDING) · max(1, max |entry|)`.
@@ -120,7 +122,7 @@ pub enum DetForm {
 #[derive(Debug, Clone)]
 pub struct GaussianPosterior {
     chol: Cholesky<f64, Dyn>,
-    /// `L` row-major, for [`forward_substitute`].
+    /// `L` row-major, for the batched forward substitution.
     rows: Vec<f64>,
     mean: DVector<f64>,
     inv_noise_var: f64,
@@ -472,7 +474,7 @@ impl GaussianPosterior {
                 c += 1;
             }
         }
-        forward_substitute(&self.rows, m, &mut cols);
+        kernels::forward_substitute(&self.rows, m, cols.as_mut_slice());
         let mut c = 0;
         plans
             .iter()
@@ -558,15 +560,21 @@ impl GaussianPosterior {
 }
 
 /// Cholesky factorization that also rejects non-finite or non-positive pivots.
-fn cholesky_pd(a: DMatrix<f64>) -> Option<Cholesky<f64, Dyn>> {
+///
+/// The factor is the same bits as nalgebra's `Cholesky::new` (the lower triangle holds
+/// `L`, the upper keeps `a`'s): [`cholesky_in_place`] performs nalgebra's operations on
+/// every entry in nalgebra's order, rows in panels held in registers.
+fn cholesky_pd(mut a: DMatrix<f64>) -> Option<Cholesky<f64, Dyn>> {
     let n = a.nrows();
-    let chol = Cholesky::new(a)?;
-    let l = chol.l_dirty();
+    assert_eq!(a.ncols(), n, "a Cholesky factorization needs a square matrix");
+    if !kernels::cholesky_in_place(a.as_mut_slice(), n) {
+        return None;
+    }
     if (0..n).all(|i| {
-        let d = l[(i, i)];
+        let d = a[(i, i)];
         d.is_finite() && d > 0.0
     }) {
-        Some(chol)
+        Some(Cholesky::pack_dirty(a))
     } else {
         None
     }
@@ -624,49 +632,6 @@ fn det_gain(mut inner: DMatrix<f64>) -> f64 {
     match Cholesky::new(inner) {
         Some(c) => 0.5 * c.ln_determinant(),
         None => f64::NAN,
-    }
-}
-
-/// Columns solved together by [`forward_substitute`].
-const PANEL: usize = 8;
-
-/// `X ← L⁻¹X` for the lower-triangular `L` given by its rows (`rows[j·m + i] = L_ij`,
-/// `i ≤ j`; the rest is not read). Every entry sees the operations of nalgebra's
-/// `solve_lower_triangular_unchecked_mut` in the same order,
-/// `x_j = (b_j − x_0 L_j0 − x_1 L_j1 − … − x_{j−1} L_{j,j−1}) / L_jj`, so the result is
-/// the same bits; the columns go through in panels of [`PANEL`], row-major, so that the
-/// inner loop runs over the panel's columns with `L_ji` fixed (vector registers).
-fn forward_substitute(rows: &[f64], m: usize, x: &mut DMatrix<f64>) {
-    debug_assert_eq!((rows.len(), x.nrows()), (m * m, m));
-    let mut xt = vec![0.0; m * PANEL];
-    for panel in x.as_mut_slice().chunks_mut(m * PANEL) {
-        let width = panel.len() / m;
-        xt.iter_mut().for_each(|v| *v = 0.0);
-        for (p, col) in panel.chunks_exact(m).enumerate() {
-            for (i, v) in col.iter().enumerate() {
-                xt[i * PANEL + p] = *v;
-            }
-        }
-        for (j, row) in rows.chunks_exact(m).enumerate() {
-            let (done, rest) = xt.split_at_mut(j * PANEL);
-            let target = &mut rest[..PANEL];
-            let mut acc = [0.0; PANEL];
-            acc.copy_from_slice(target);
-            for (xi, &lji) in done.chunks_exact(PANEL).zip(&row[..j]) {
-                for p in 0..PANEL {
-                    acc[p] -= xi[p] * lji;
-                }
-            }
-            let d = row[j];
-            for p in 0..PANEL {
-                target[p] = acc[p] / d;
-            }
-        }
-        for (p, col) in panel.chunks_exact_mut(m).enumerate().take(width) {
-            for (i, v) in col.iter_mut().enumerate() {
-                *v = xt[i * PANEL + p];
-            }
-        }
     }
 }
 
