@@ -287,7 +287,9 @@ impl Schema {
             BlockKind::PlannedVisits => self.contexts,
             BlockKind::PlannedReadings => self.unknowns,
             BlockKind::ResourceChange | BlockKind::ResourceRealized => self.resources,
-            BlockKind::Request => self.team,
+            // Index `s < team`: the realized message of robot `s`; `team + s`: its
+            // anticipated message (asked of the world, which answers from its archive).
+            BlockKind::Request => 2 * self.team,
         }
     }
 }

@@ -224,8 +224,9 @@ fn print_resilience<T: Testbed>(out: &mut dyn Write, spec: &TeamSpec<T>, r: &Wor
     )?;
     writeln!(
         out,
-        "  rejected: {} by the world, {} by robots; stale {}, too far in the future {}; anticipated slots skipped {}",
-        r.rejected_blocks, c.rejected, c.stale, c.future, c.skipped
+        "  rejected: {} by the world, {} by robots; stale {}, too far in the future {}; anticipated slots skipped {} \
+         ({} pieces of them came after the robot had planned without)",
+        r.rejected_blocks, c.rejected, c.stale, c.future, c.skipped, c.late_after_skip
     )?;
     writeln!(
         out,
@@ -286,7 +287,7 @@ pub(super) fn write_json<T: Testbed>(path: &Path, spec: &TeamSpec<T>, r: &WorldR
                 "rejected": r.resilience.robots.rejected, "stale": r.resilience.robots.stale,
                 "future": r.resilience.robots.future, "duplicates": r.resilience.robots.duplicates,
                 "requests": r.resilience.robots.requests, "retransmitted": r.resilience.robots.retransmitted,
-                "skipped": r.resilience.robots.skipped, "improper": r.resilience.robots.improper,
+                "skipped": r.resilience.robots.skipped, "late_after_skip": r.resilience.robots.late_after_skip, "improper": r.resilience.robots.improper,
                 "dropped": r.resilience.robots.dropped, "delayed": r.resilience.robots.delayed,
                 "duplicated": r.resilience.robots.duplicated,
             },

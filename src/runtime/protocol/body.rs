@@ -46,6 +46,9 @@ pub struct RobotCounters {
     pub retransmitted: u64,
     /// Anticipated messages planned without (not there within the bounded wait).
     pub skipped: u64,
+    /// Pieces of a skipped anticipated message that arrived after the robot had planned
+    /// without it (the wait gave up on a message that was late, not lost).
+    pub late_after_skip: u64,
     /// Times the robot's belief was found improper (Proposition 2 says never).
     pub improper: u64,
     /// Fault injector: blocks lost.
@@ -59,8 +62,8 @@ pub struct RobotCounters {
 impl RobotCounters {
     /// Add `other` counter by counter.
     pub fn add(&mut self, other: &Self) {
-        let a: &mut [u64; 14] = bytemuck::cast_mut(self);
-        let b: &[u64; 14] = bytemuck::cast_ref(other);
+        let a: &mut [u64; 15] = bytemuck::cast_mut(self);
+        let b: &[u64; 15] = bytemuck::cast_ref(other);
         for (x, y) in a.iter_mut().zip(b) {
             *x = x.saturating_add(*y);
         }

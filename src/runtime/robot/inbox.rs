@@ -42,6 +42,8 @@ pub(super) struct Inbox<T: Testbed> {
     pub joined: bool,
     pub control: VecDeque<Message<T>>,
     pub anticipated: BTreeMap<(u32, u16), Pending>,
+    /// Anticipated slots of the current round planned without: (round, sender).
+    pub skipped: std::collections::BTreeSet<(u32, u16)>,
     /// Realized pieces not yet folded, by (round, sender).
     pub realized: BTreeMap<(u32, u16), Pending>,
     /// Requests received: the (sender, round) pairs a teammate lacks.
@@ -61,6 +63,7 @@ impl<T: Testbed> Inbox<T> {
             joined: false,
             control: VecDeque::new(),
             anticipated: BTreeMap::new(),
+            skipped: std::collections::BTreeSet::new(),
             realized: BTreeMap::new(),
             requests: Vec::new(),
             counters: RobotCounters::default(),
@@ -101,7 +104,13 @@ impl<T: Testbed> Inbox<T> {
         let key = (meta.round, meta.sender);
         match meta.kind {
             BlockKind::Request => {
-                let wanted = view.iter().map(|(s, r)| (s as u16, r as u32)).collect();
+                // Requests for anticipated messages (index team + s) are for the world.
+                let team = u32::from(self.team);
+                let wanted = view
+                    .iter()
+                    .filter(|(s, _)| *s < team)
+                    .map(|(s, r)| (s as u16, r as u32))
+                    .collect();
                 self.requests.push(wanted);
             }
             BlockKind::Anticipated
@@ -113,6 +122,10 @@ impl<T: Testbed> Inbox<T> {
                 }
                 if meta.round < self.current_round {
                     self.counters.stale += 1;
+                    return;
+                }
+                if self.skipped.contains(&key) {
+                    self.counters.late_after_skip += 1;
                     return;
                 }
                 let p = self.anticipated.entry(key).or_default();

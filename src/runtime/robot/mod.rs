@@ -102,9 +102,81 @@ pub(super) struct Robot<'s, T: Testbed> {
     /// Realized resource changes held, by (global round, sender), for rho and for answers.
     resources: BTreeMap<(u32, u16), SparseVec>,
     last_request: Option<Instant>,
+    /// How long predecessors' anticipated messages took to come (tolerant waits adapt).
+    gaps: Gaps,
+}
+
+/// Copies of each anticipated piece a tolerant robot publishes.
+pub(super) const ANTICIPATED_COPIES: usize = 2;
+
+/// The recent arrival gaps of predecessors' anticipated messages: from the moment a
+/// robot started waiting for one (round start, or the previous predecessor settled) to
+/// its complete arrival. A tolerant robot waits [`GAP_FACTOR`] times the median of the
+/// last [`GAP_WINDOW`] (the median, because a gap that includes a teammate's own
+/// timeout is long, and such outliers must not set the wait), at least [`GAP_FLOOR`]
+/// and at most the team's `--wait-ms`,
+/// so that a message lost on both copies costs a few of the team's usual gaps rather than
+/// the whole fixed wait. Until [`GAP_WINDOW`] / 4 gaps are known it waits the whole
+/// `--wait-ms`.
+#[derive(Debug, Default)]
+pub(super) struct Gaps {
+    recent: std::collections::VecDeque<Duration>,
+}
+
+/// Gaps remembered.
+pub(super) const GAP_WINDOW: usize = 32;
+/// Patience, in multiples of the median recent gap.
+pub(super) const GAP_FACTOR: u32 = 8;
+/// The shortest patience (scheduling delays on a loaded host are of this order).
+pub(super) const GAP_FLOOR: Duration = Duration::from_millis(5);
+/// The shortest wait before a tolerant robot asks the world for a missing predecessor's
+/// message (and then again after twice as long each time).
+pub(super) const ASK_FLOOR: Duration = Duration::from_micros(200);
+
+impl Gaps {
+    pub(super) fn record(&mut self, gap: Duration) {
+        if self.recent.len() == GAP_WINDOW {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(gap);
+    }
+
+    /// How long to wait for a predecessor's message before asking the world for it:
+    /// twice the median recent gap, at least [`ASK_FLOOR`] (1 ms while no gap is known).
+    pub(super) fn ask_after(&self) -> Duration {
+        if self.recent.len() < GAP_WINDOW / 4 {
+            return Duration::from_millis(1);
+        }
+        self.median().saturating_mul(2).max(ASK_FLOOR)
+    }
+
+    fn median(&self) -> Duration {
+        let mut sorted: Vec<Duration> = self.recent.iter().copied().collect();
+        sorted.sort_unstable();
+        sorted[sorted.len() / 2]
+    }
+
+    /// The patience for the next wait, at most `cap`.
+    pub(super) fn patience(&self, cap: Duration) -> Duration {
+        if self.recent.len() < GAP_WINDOW / 4 {
+            return cap;
+        }
+        self.median().saturating_mul(GAP_FACTOR).max(GAP_FLOOR).min(cap)
+    }
 }
 
 impl<T: Testbed> Robot<'_, T> {
+    /// How long to wait for a predecessor's anticipated message (or missing realized
+    /// messages before planning): in tolerant mode adapted to the team's recent gaps
+    /// ([`Gaps`]), in strict mode the whole `cap` (the phase timeout).
+    fn predecessor_patience(&self, cap: Duration) -> Duration {
+        if self.spec.tolerant() {
+            self.gaps.patience(cap)
+        } else {
+            cap
+        }
+    }
+
     fn meta(&self, kind: BlockKind, sender: u16, round: u32) -> BlockMeta {
         BlockMeta {
             family: self.agent.member.family().kind(),
@@ -225,6 +297,7 @@ pub fn run_robot<T: Testbed>(
         expected: BTreeMap::new(),
         resources: BTreeMap::new(),
         last_request: None,
+        gaps: Gaps::default(),
     };
     // A tolerant robot that loses touch with the world (a phase times out, e.g. because
     // the world presumed it dead) says Hello again and is admitted like a restarted one.

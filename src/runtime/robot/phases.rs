@@ -2,17 +2,19 @@
 //! predecessors' anticipated messages, act with the world, publish the realized message,
 //! fuse; and the end of an episode.
 
+use std::time::{Duration, Instant};
+
 use super::super::RuntimeError;
 use super::super::protocol::{Body, Kind, Message, RoundDone, RoundStart, monotonic_ns};
 use super::super::trace;
 use super::super::transport::{Addressee, Transport};
-use super::{Entries, Robot, publish_block, send_ctl};
+use super::{ANTICIPATED_COPIES, Entries, Robot, publish_block, send_ctl};
 use crate::family::SparseVec;
 use crate::plan::{AnticipatedMessage, EpistemicMode, PlanCodec};
 use crate::round::Realized;
 use crate::round::member::PlanOf;
 use crate::testbed::Testbed;
-use crate::wire::BlockKind;
+use crate::wire::{BlockKind, Encoding};
 
 impl<T: Testbed> Robot<'_, T> {
     /// The rounds and episodes, from the robot's admission until the world's last Shutdown.
@@ -75,6 +77,7 @@ impl<T: Testbed> Robot<'_, T> {
         }
         self.inbox.current_round = round;
         self.inbox.anticipated.retain(|k, _| k.0 >= round);
+        self.inbox.skipped.retain(|k| k.0 >= round);
         let mut done = RoundDone::default();
         if rs.order.contains(&(self.id as u16)) {
             self.plan_phase(t, round, local, &rs, &mut done)?;
@@ -109,7 +112,14 @@ impl<T: Testbed> Robot<'_, T> {
         } else {
             spec.phase_timeout()
         };
-        self.wait(t, patience, true, &|| "realized messages".into(), &|r| {
+        // Tolerant: missing realized messages are asked for and folded in whenever they
+        // come (repair), so planning waits only about a hop for ones still in flight.
+        let realized_patience = if spec.tolerant() {
+            self.gaps.ask_after().min(patience)
+        } else {
+            patience
+        };
+        self.wait(t, realized_patience, true, &|| "realized messages".into(), &|r| {
             r.missing(1, false).is_empty()
         })?;
         self.agent.begin_round(local, &rs.state);
@@ -123,17 +133,16 @@ impl<T: Testbed> Robot<'_, T> {
         // Predecessors one at a time, each with its own bounded wait (tolerant), so a
         // skipped slot does not eat into the wait for the next one.
         let waiting = trace::span("wait", Some(round));
+        let mut since = Instant::now();
         for &s in &before {
-            let arrived = self.wait(
-                t,
-                patience,
-                false,
-                &|| format!("the anticipated message of robot {s} in round {round}"),
-                &|r| r.inbox.anticipated.get(&(round, s)).is_some_and(|p| p.complete()),
-            )?;
-            if !arrived {
+            let arrived = self.await_anticipated(t, round, s, self.predecessor_patience(patience))?;
+            if arrived {
+                self.gaps.record(since.elapsed());
+            } else {
                 self.inbox.counters.skipped += 1;
+                self.inbox.skipped.insert((round, s));
             }
+            since = Instant::now();
         }
         drop(waiting);
         done.t_recv_ns = monotonic_ns();
@@ -150,6 +159,50 @@ impl<T: Testbed> Robot<'_, T> {
             self.publish_anticipated(t, round, &rs.order, &c.message, done)?;
         }
         Ok(())
+    }
+
+    /// Wait up to `patience` for predecessor `s`'s anticipated message of `round`
+    /// (complete: every piece). A tolerant robot asks the world for it after
+    /// [`super::Gaps::ask_after`], and again after twice as long each time: the world
+    /// holds every piece it saw and answers at once, so a message whose copies were all
+    /// lost on the way to this robot costs a request's round trip, not the whole wait.
+    fn await_anticipated(
+        &mut self,
+        t: &mut dyn Transport,
+        round: u32,
+        s: u16,
+        patience: Duration,
+    ) -> Result<bool, RuntimeError> {
+        let what = || format!("the anticipated message of robot {s} in round {round}");
+        let done = |r: &Self| r.inbox.anticipated.get(&(round, s)).is_some_and(|p| p.complete());
+        if !self.spec.tolerant() {
+            return self.wait(t, patience, false, &what, &done);
+        }
+        let start = Instant::now();
+        let mut ask_after = self.gaps.ask_after();
+        loop {
+            let slice = ask_after.min(patience.saturating_sub(start.elapsed()));
+            if self.wait(t, slice, false, &what, &done)? {
+                return Ok(true);
+            }
+            if start.elapsed() >= patience {
+                return Ok(false);
+            }
+            let _span = trace::span("repair", Some(round));
+            let mut meta = self.meta(BlockKind::Request, self.id as u16, round);
+            // Round numbers need every bit: requests always travel in f64.
+            meta.encoding = Encoding::F64;
+            let ask = [self.spec.team() + s];
+            publish_block(
+                t,
+                Some(&[Addressee::World]),
+                &meta,
+                Entries::Pairs(&ask, &[f64::from(round)]),
+                &mut self.inbox.counters,
+            )?;
+            self.inbox.counters.requests += 1;
+            ask_after = ask_after.saturating_mul(2);
+        }
     }
 
     /// Publish this robot's anticipated message: the epistemic block (waking no one),
@@ -184,19 +237,27 @@ impl<T: Testbed> Robot<'_, T> {
                 .map_err(|e| RuntimeError::Plan(self.id, e))?,
             None => BlockKind::Anticipated,
         };
+        // Tolerant teams send each piece twice (a lost piece then costs nothing unless
+        // both copies are lost); receivers keep the first copy and count the other as a
+        // duplicate. Strict teams lose nothing, so send one.
+        let copies = if self.spec.tolerant() { ANTICIPATED_COPIES } else { 1 };
         let meta = self.meta(kind, id, round);
-        publish_block(
-            t,
-            Some(&[]),
-            &meta,
-            Entries::Pairs(&idx, &val),
-            &mut self.inbox.counters,
-        )?;
+        for _ in 0..copies {
+            publish_block(
+                t,
+                Some(&[]),
+                &meta,
+                Entries::Pairs(&idx, &val),
+                &mut self.inbox.counters,
+            )?;
+        }
         let empty = SparseVec::new();
         let res = msg.resource.as_ref().unwrap_or(&empty);
         done.t_send_ns = monotonic_ns();
         let meta = self.meta(BlockKind::ResourceChange, id, round);
-        publish_block(t, Some(&next), &meta, Entries::Sparse(res), &mut self.inbox.counters)?;
+        for _ in 0..copies {
+            publish_block(t, Some(&next), &meta, Entries::Sparse(res), &mut self.inbox.counters)?;
+        }
         Ok(())
     }
 

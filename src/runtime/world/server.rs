@@ -137,8 +137,34 @@ impl<T: Testbed> Server<'_, T> {
             }
         }
         let requests = std::mem::take(&mut self.w.requests);
+        let team = self.spec.team();
         for (q, wanted) in requests {
             for (s, round) in wanted {
+                if s >= team {
+                    // An anticipated message (index team + sender): answered at once,
+                    // waking only the robot that asked.
+                    let sender = s - team;
+                    for kind in [
+                        BlockKind::Anticipated,
+                        BlockKind::PlannedReadings,
+                        BlockKind::PlannedVisits,
+                        BlockKind::ResourceChange,
+                    ] {
+                        if let Some(bytes) = self.w.archive.get(&(round, sender, kind.code())) {
+                            t.publish_to(
+                                Topic::Blocks,
+                                &[Addressee::Robot(usize::from(q))],
+                                bytes.len(),
+                                &mut |b| {
+                                    b.copy_from_slice(bytes);
+                                    Ok(())
+                                },
+                            )?;
+                            self.res.archive_answers += 1;
+                        }
+                    }
+                    continue;
+                }
                 let n = self.asked.entry((q, s, round)).or_default();
                 *n = n.saturating_add(1);
                 if *n < 2 {

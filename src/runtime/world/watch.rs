@@ -119,6 +119,18 @@ impl<T: Testbed> Watch<T> {
                     }
                 }
             }
+            // Anticipated pieces are kept too (the first copy), so that a robot whose
+            // copies were all lost can ask for them and have them at once.
+            BlockKind::Anticipated
+            | BlockKind::PlannedReadings
+            | BlockKind::PlannedVisits
+            | BlockKind::ResourceChange
+                if m.round >= self.first_round =>
+            {
+                self.archive
+                    .entry((m.round, m.sender, kind.code()))
+                    .or_insert_with(|| bytes.to_vec());
+            }
             BlockKind::Request => {
                 self.requests_seen += 1;
                 let wanted = view.iter().map(|(s, r)| (s as u16, r as u32)).collect();
