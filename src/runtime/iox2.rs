@@ -155,7 +155,7 @@ static STOP: std::sync::OnceLock<std::sync::Arc<std::sync::atomic::AtomicBool>> 
 
 /// Register the sticky termination flag (once per process). signal-hook chains the
 /// handler that was there before (iceoryx2's), so both see every signal.
-fn install_stop_flag() {
+pub(crate) fn install_stop_flag() {
     STOP.get_or_init(|| {
         let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {

@@ -1,6 +1,7 @@
 //! The team runtime: a world and N robots that run Algorithm 1 as separate parties
 //! over a [`Transport`], the in-process [`InProc`] transport (threads) or iceoryx2
-//! shared memory between processes ([`iox2`]).
+//! shared memory between processes ([`iox2`]), or Zenoh between hosts (`zenoh`, with
+//! the cargo feature `zenoh`).
 //!
 //! The world owns the truth (it announces rounds and commitment orders, answers actions
 //! with observations, and keeps the data log); each robot owns its belief, model and
@@ -21,6 +22,8 @@ pub mod spec;
 pub mod trace;
 pub mod transport;
 pub mod world;
+#[cfg(feature = "zenoh")]
+pub mod zenoh;
 
 use std::time::Duration;
 

@@ -2,7 +2,7 @@
 //! world, actions to the world, increment blocks among robots), published by writing in
 //! place and received by borrowing, so that a shared-memory transport copies nothing.
 //! [`InProc`] is the in-process transport (threads and channels); the iceoryx2
-//! transport lives in `iox2.rs`.
+//! transport lives in `iox2.rs`, the Zenoh transport (feature `zenoh`) in `zenoh.rs`.
 
 use std::time::{Duration, Instant};
 
@@ -32,6 +32,15 @@ pub enum TransportError {
         /// What was being done.
         what: &'static str,
         /// The iceoryx2 error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// A Zenoh operation failed (the `zenoh` transport).
+    #[error("Zenoh transport: {what}: {source}")]
+    Zenoh {
+        /// What was being done.
+        what: String,
+        /// Zenoh's error.
         #[source]
         source: Box<dyn std::error::Error + Send + Sync>,
     },

@@ -70,6 +70,9 @@ pub struct TeamArgs {
     /// Microseconds of busy-polling before blocking, with --wait-mode spin-then-block.
     #[arg(long, default_value_t = 50, value_parser = parse_unsigned::<u64>, allow_hyphen_values = true)]
     pub spin_us: u64,
+    #[command(flatten)]
+    /// The transport (iceoryx2 or Zenoh) and Zenoh's settings.
+    pub net: super::net::TransportArgs,
 }
 
 /// How a process waits for messages (`--wait-mode`).

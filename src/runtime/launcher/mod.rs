@@ -5,6 +5,7 @@
 
 mod args;
 mod error;
+mod net;
 mod output;
 mod spawn;
 
@@ -13,6 +14,7 @@ pub use args::{
     parse_unsigned,
 };
 pub use error::{LaunchError, Result};
+pub use net::{Endpoint, TransportArgs, TransportName};
 pub use output::print_report;
 
 use std::process::ExitCode;
@@ -20,7 +22,7 @@ use std::time::Duration;
 
 use super::cleanup::{CLEANUP_LIMIT, clean_earlier_runs};
 use super::faults::Faulty;
-use super::iox2::{Iox2, OnFull, Role, Sizing};
+use super::iox2::{OnFull, Role, Sizing};
 use super::world::WorldReport;
 use super::{TeamSpec, run_robot, world::run_world_watched};
 use crate::testbed::{Testbed, TestbedName, Visit};
@@ -33,6 +35,7 @@ use spawn::{SoakPlan, die_with_launcher, launch};
 pub fn world_main(args: &WorldArgs) -> Result<()> {
     die_with_launcher();
     check_run_id(&args.run)?;
+    args.team.net.check()?;
     let (testbed, file) = child_testbed(&args.spec, &args.team)?;
     struct W<'a>(&'a WorldArgs, Option<(TestbedName, String)>);
     impl Visit for W<'_> {
@@ -81,13 +84,20 @@ fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> Result<()> {
         }
         None => None,
     };
-    let mut t = Iox2::open_sized(&args.run, Role::World, sizing(&spec), on_full(&spec)).map_err(|source| {
-        LaunchError::Transport {
-            who: "the world".into(),
-            source,
-        }
+    let (startup, spin) = (spec.startup_timeout(), args.team.spin());
+    let mut t = net::open(
+        &args.team.net,
+        &args.run,
+        Role::World,
+        sizing(&spec),
+        on_full(&spec),
+        startup,
+        spin,
+    )
+    .map_err(|source| LaunchError::Transport {
+        who: "the world".into(),
+        source,
     })?;
-    t.set_spin(args.team.spin());
     let bar = progress_bar(spec.episodes(), stop_after);
     let mut traced = super::trace::Traced(&mut t);
     let t_run: &mut dyn super::Transport = if args.trace_dir.is_some() {
@@ -270,6 +280,7 @@ pub fn soak_failures<T: Testbed>(spec: &TeamSpec<T>, r: &WorldReport) -> Vec<Str
 pub fn robot_main(args: &RobotArgs) -> Result<()> {
     die_with_launcher();
     check_run_id(&args.run)?;
+    args.team.net.check()?;
     let (testbed, file) = child_testbed(&args.spec, &args.team)?;
     struct R<'a>(&'a RobotArgs, Option<(TestbedName, String)>);
     impl Visit for R<'_> {
@@ -294,13 +305,20 @@ fn robot_for<T: Testbed>(args: &RobotArgs, spec: TeamSpec<T>) -> Result<()> {
     let faults = args.faults.config(&spec, args.id)?;
     start_trace(args.trace_dir.as_deref(), Some(args.id))?;
     let traced = args.trace_dir.is_some();
-    let mut t = Iox2::open_sized(&args.run, Role::Robot(args.id), sizing(&spec), on_full(&spec)).map_err(|source| {
-        LaunchError::Transport {
-            who: format!("robot {}", args.id),
-            source,
-        }
+    let (role, startup, spin) = (Role::Robot(args.id), spec.startup_timeout(), args.team.spin());
+    let t = net::open(
+        &args.team.net,
+        &args.run,
+        role,
+        sizing(&spec),
+        on_full(&spec),
+        startup,
+        spin,
+    )
+    .map_err(|source| LaunchError::Transport {
+        who: format!("robot {}", args.id),
+        source,
     })?;
-    t.set_spin(args.team.spin());
     use super::trace::Traced;
     let id = args.id;
     let counters = match (faults, traced) {
@@ -327,6 +345,7 @@ pub fn team_main(args: &LaunchArgs) -> Result<ExitCode> {
         type Out = Result<ExitCode>;
         fn visit<T: Testbed>(self) -> Self::Out {
             let a = self.0;
+            a.team.net.check()?;
             let spec = a.team.spec::<T>()?;
             a.faults.config(&spec, 0)?;
             let out = a.record.prepare(&a.out)?;
@@ -337,7 +356,7 @@ pub fn team_main(args: &LaunchArgs) -> Result<ExitCode> {
                 &a.record,
                 a.run.as_deref(),
                 None,
-                &a.team.wait_args(),
+                &[a.team.wait_args(), a.team.net.to_args()].concat(),
             )
         }
     }
@@ -368,6 +387,7 @@ pub fn soak_main(args: &SoakArgs) -> Result<ExitCode> {
     impl Visit for S<'_> {
         type Out = Result<ExitCode>;
         fn visit<T: Testbed>(self) -> Self::Out {
+            self.1.net.check()?;
             let spec = self.1.spec::<T>()?;
             self.0.faults.config(&spec, 0)?;
             let out = self.0.record.prepare(&self.0.out)?;
@@ -378,7 +398,7 @@ pub fn soak_main(args: &SoakArgs) -> Result<ExitCode> {
                 &self.0.record,
                 self.0.run.as_deref(),
                 Some(self.2),
-                &self.1.wait_args(),
+                &[self.1.wait_args(), self.1.net.to_args()].concat(),
             )
         }
     }

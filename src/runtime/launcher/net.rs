@@ -1,0 +1,227 @@
+//! Which transport the processes of a team use (`--transport`), and opening it: iceoryx2
+//! shared memory on one host, or Zenoh (cargo feature `zenoh`) on one host or several.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use super::super::faults::FaultStats;
+use super::super::iox2::{Iox2, OnFull, Role, Sizing};
+use super::super::transport::{Addressee, Fill, Topic, Transport, TransportError};
+use super::error::{LaunchError, Result};
+
+/// The transports on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum TransportName {
+    /// iceoryx2 shared memory: every process on one host.
+    #[default]
+    Iceoryx2,
+    /// Zenoh sessions over the network (needs a fedaif built with `--features zenoh`).
+    Zenoh,
+}
+
+/// The transport options of every team command; `fedaif team` and `fedaif soak` pass
+/// them on to the world and the robots.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct TransportArgs {
+    /// The transport between the world and the robots: iceoryx2 (shared memory, one
+    /// host) or zenoh (the network; needs a fedaif built with `--features zenoh`). Every
+    /// process of a team must use the same.
+    #[arg(long, value_enum, default_value = "iceoryx2")]
+    pub transport: TransportName,
+    /// With --transport zenoh: Zenoh's configuration file (JSON5, as Zenoh reads it:
+    /// mode, listen and connect endpoints, scouting) instead of fedaif's default (the
+    /// world listens on a loopback TCP port, the robots connect to it).
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// With --transport zenoh: the endpoint the world listens on and the robots connect
+    /// to, such as tcp/127.0.0.1:7447 (default without --zenoh-config: a loopback TCP port
+    /// derived from the run identifier, 20000 to 31999).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub zenoh_listen: Option<String>,
+}
+
+impl TransportArgs {
+    /// Refuse what this build cannot do, and Zenoh options without Zenoh.
+    pub fn check(&self) -> Result<()> {
+        if self.transport == TransportName::Iceoryx2 {
+            for (flag, given) in [
+                ("--zenoh-config", self.zenoh_config.is_some()),
+                ("--zenoh-listen", self.zenoh_listen.is_some()),
+            ] {
+                if given {
+                    return Err(LaunchError::arg(flag, "given", "applies to --transport zenoh only"));
+                }
+            }
+        }
+        if self.transport == TransportName::Zenoh && !cfg!(feature = "zenoh") {
+            return Err(LaunchError::arg(
+                "--transport",
+                "zenoh",
+                "this fedaif was built without the Zenoh transport; rebuild it with `cargo build --release --features zenoh`",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The options that pass the transport on to a child process.
+    pub fn to_args(&self) -> Vec<String> {
+        let name =
+            clap::ValueEnum::to_possible_value(&self.transport).map_or_else(String::new, |v| v.get_name().to_string());
+        let mut a = vec!["--transport".to_string(), name];
+        if let Some(f) = &self.zenoh_config {
+            a.extend(["--zenoh-config".into(), f.display().to_string()]);
+        }
+        if let Some(e) = &self.zenoh_listen {
+            a.extend(["--zenoh-listen".into(), e.clone()]);
+        }
+        a
+    }
+}
+
+/// An open endpoint of either transport.
+#[derive(Debug)]
+pub enum Endpoint {
+    /// Over iceoryx2.
+    Iox2(Box<Iox2>),
+    /// Over Zenoh.
+    #[cfg(feature = "zenoh")]
+    Zenoh(Box<super::super::zenoh::Zenoh>),
+}
+
+/// Open the endpoint of `role` for a team of `sizing.team` robots with the transport of
+/// `args`, waiting as `spin` says (see [`Iox2::set_spin`]). `startup` bounds how long a
+/// Zenoh robot tries to reach the world.
+pub(super) fn open(
+    args: &TransportArgs,
+    run: &str,
+    role: Role,
+    sizing: Sizing,
+    on_full: OnFull,
+    startup: Duration,
+    spin: Option<Duration>,
+) -> std::result::Result<Endpoint, TransportError> {
+    match args.transport {
+        TransportName::Iceoryx2 => {
+            let mut t = Iox2::open_sized(run, role, sizing, on_full)?;
+            t.set_spin(spin);
+            Ok(Endpoint::Iox2(Box::new(t)))
+        }
+        #[cfg(feature = "zenoh")]
+        TransportName::Zenoh => {
+            let options = super::super::zenoh::ZenohOptions {
+                config: args.zenoh_config.clone(),
+                endpoint: args.zenoh_listen.clone(),
+                connect_timeout: startup,
+            };
+            let tolerant = on_full == OnFull::Skip;
+            let mut t = super::super::zenoh::Zenoh::open(run, role, sizing.team, tolerant, &options)?;
+            t.set_spin(spin);
+            Ok(Endpoint::Zenoh(Box::new(t)))
+        }
+        #[cfg(not(feature = "zenoh"))]
+        TransportName::Zenoh => {
+            let _ = startup;
+            Err(TransportError::Zenoh {
+                what: "opening the Zenoh transport".into(),
+                source: "this fedaif was built without it; rebuild with `cargo build --release --features zenoh`"
+                    .into(),
+            })
+        }
+    }
+}
+
+impl Endpoint {
+    fn inner(&mut self) -> &mut dyn Transport {
+        match self {
+            Self::Iox2(t) => t.as_mut(),
+            #[cfg(feature = "zenoh")]
+            Self::Zenoh(t) => t.as_mut(),
+        }
+    }
+}
+
+impl Transport for Endpoint {
+    fn publish(&mut self, topic: Topic, len: usize, fill: &mut Fill<'_>) -> std::result::Result<(), TransportError> {
+        self.inner().publish(topic, len, fill)
+    }
+
+    fn publish_to(
+        &mut self,
+        topic: Topic,
+        to: &[Addressee],
+        len: usize,
+        fill: &mut Fill<'_>,
+    ) -> std::result::Result<(), TransportError> {
+        self.inner().publish_to(topic, to, len, fill)
+    }
+
+    fn poll(
+        &mut self,
+        timeout: Duration,
+        on: &mut dyn FnMut(Topic, &[u8]),
+    ) -> std::result::Result<usize, TransportError> {
+        self.inner().poll(timeout, on)
+    }
+
+    fn fault_stats(&self) -> FaultStats {
+        FaultStats::default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn zenoh_args() -> TransportArgs {
+        TransportArgs {
+            transport: TransportName::Zenoh,
+            ..TransportArgs::default()
+        }
+    }
+
+    /// Without the feature, `--transport zenoh` says how to get it.
+    #[cfg(not(feature = "zenoh"))]
+    #[test]
+    fn zenoh_without_the_feature_says_to_rebuild_with_it() {
+        let e = zenoh_args().check().expect_err("refused").to_string();
+        assert!(e.contains("--transport zenoh") && e.contains("--features zenoh"), "{e}");
+    }
+
+    #[cfg(feature = "zenoh")]
+    #[test]
+    fn zenoh_with_the_feature_is_accepted() {
+        zenoh_args().check().expect("accepted");
+    }
+
+    #[test]
+    fn zenoh_options_need_the_zenoh_transport() {
+        let a = TransportArgs {
+            zenoh_listen: Some("tcp/127.0.0.1:7447".into()),
+            ..TransportArgs::default()
+        };
+        let e = a.check().expect_err("refused").to_string();
+        assert!(e.contains("--zenoh-listen") && e.contains("--transport zenoh"), "{e}");
+    }
+
+    /// The children get the transport and Zenoh's settings as given.
+    #[test]
+    fn the_transport_passes_on_to_the_children() {
+        assert_eq!(TransportArgs::default().to_args(), ["--transport", "iceoryx2"]);
+        let a = TransportArgs {
+            zenoh_config: Some("z.json5".into()),
+            zenoh_listen: Some("tcp/127.0.0.1:7447".into()),
+            ..zenoh_args()
+        };
+        assert_eq!(
+            a.to_args(),
+            [
+                "--transport",
+                "zenoh",
+                "--zenoh-config",
+                "z.json5",
+                "--zenoh-listen",
+                "tcp/127.0.0.1:7447"
+            ]
+        );
+    }
+}
