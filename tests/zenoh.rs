@@ -380,9 +380,9 @@ fn world_and_robots_exchange_messages_over_loopback() {
         ..ZenohOptions::loopback(Duration::from_secs(5))
     };
     let run = format!("unit-{}", std::process::id());
-    let mut world = Zenoh::open(&run, Role::World, 2, false, &o).expect("world");
-    let mut r0 = Zenoh::open(&run, Role::Robot(0), 2, false, &o).expect("robot 0");
-    let mut r1 = Zenoh::open(&run, Role::Robot(1), 2, false, &o).expect("robot 1");
+    let mut world = Zenoh::open(&run, Role::World, 2, &o).expect("world");
+    let mut r0 = Zenoh::open(&run, Role::Robot(0), 2, &o).expect("robot 0");
+    let mut r1 = Zenoh::open(&run, Role::Robot(1), 2, &o).expect("robot 1");
     let bytes = |b: &'static [u8]| {
         move |buf: &mut [u8]| -> Result<(), TransportError> {
             buf.copy_from_slice(b);

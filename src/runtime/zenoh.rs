@@ -15,8 +15,11 @@
 //!   Zenoh waits, it does not drop. A reader that stops reading makes a strict publisher
 //!   wait until Zenoh closes the link (after its `wait_before_close`, 5 s by default); the
 //!   team then fails on its phase timeout, as over iceoryx2 (where the publish fails with
-//!   [`TransportError::Stalled`]). A tolerant team's publishers use
-//!   [`CongestionControl::Drop`]: a stalled reader loses messages and repairs them.
+//!   [`TransportError::Stalled`]). Tolerant teams block too: Zenoh's
+//!   [`CongestionControl::Drop`] drops any message, control messages included, after a
+//!   millisecond of a full queue, which the protocol does not repair (a soak under load
+//!   ended with ledgers unlike the data log); a dead robot's link closes at once, so it
+//!   never holds a publisher.
 //! - **Own messages**: publishers deliver to remote subscribers only, so an endpoint
 //!   never receives what it published.
 //! - **Connecting** ([`ZenohOptions`]): without a configuration file the world is a Zenoh
@@ -247,15 +250,8 @@ impl std::fmt::Debug for Zenoh {
 
 impl Zenoh {
     /// Open the endpoint of `role` (the world or a robot) in the team `run` of `team`
-    /// robots: open the session, declare the subscribers, then the publishers. `tolerant`:
-    /// publishers drop messages for a reader that does not keep up instead of waiting.
-    pub fn open(
-        run: &str,
-        role: Role,
-        team: usize,
-        tolerant: bool,
-        options: &ZenohOptions,
-    ) -> Result<Self, TransportError> {
+    /// robots: open the session, declare the subscribers, then the publishers.
+    pub fn open(run: &str, role: Role, team: usize, options: &ZenohOptions) -> Result<Self, TransportError> {
         install_stop_flag();
         if let Role::Tap(_) = role {
             return Err(TransportError::Zenoh {
@@ -272,11 +268,7 @@ impl Zenoh {
         let session = open_session(config, options, run, role)?;
         let (tx, rx) = bounded(CAPACITY);
         let sub = |topic: Topic, name: &str| subscriber(&session, key(run, name), topic, tx.clone());
-        let congestion = if tolerant {
-            CongestionControl::Drop
-        } else {
-            CongestionControl::Block
-        };
+        let congestion = CongestionControl::Block;
         let publisher = |name: &str| -> Result<Publisher<'static>, TransportError> {
             let k = key(run, name);
             session

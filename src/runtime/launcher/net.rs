@@ -113,8 +113,9 @@ pub(super) fn open(
                 endpoint: args.zenoh_listen.clone(),
                 connect_timeout: startup,
             };
-            let tolerant = on_full == OnFull::Skip;
-            let mut t = super::super::zenoh::Zenoh::open(run, role, sizing.team, tolerant, &options)?;
+            // Zenoh's publishers always block (see the module's docs): `on_full` is iceoryx2's.
+            let _ = on_full;
+            let mut t = super::super::zenoh::Zenoh::open(run, role, sizing.team, &options)?;
             t.set_spin(spin);
             Ok(Endpoint::Zenoh(Box::new(t)))
         }
