@@ -101,6 +101,11 @@ fn every_testbed_over_zenoh_equals_its_in_process_run() {
                 text(&out.stderr)
             );
             assert!(pids_with(&format!("--run {run}")).is_empty(), "processes left running");
+            let stdout = text(&out.stdout);
+            assert!(
+                stdout.contains("CLOCK_MONOTONIC") && stdout.contains("all four hold"),
+                "the report says what its latencies mean over Zenoh: {stdout}"
+            );
             let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
             let cfg = T::configure(&TestbedArgs {
                 map: "7x8".into(),
@@ -434,4 +439,26 @@ fn world_and_robots_exchange_messages_over_loopback() {
     r0.publish(Topic::Actions, 3, &mut bytes(b"act")).expect("publish");
     assert_eq!(got(&mut world), [(Topic::Actions, b"act".to_vec())]);
     assert_eq!(quiet(&mut r1), 0, "actions reach the world only");
+}
+
+/// The world's note on latencies says whether the clocks of its figures compare.
+#[test]
+fn the_latency_note_says_whether_the_clocks_compare() {
+    use fedaif::runtime::launcher::{TransportArgs, TransportName};
+    let zenoh = TransportArgs {
+        transport: TransportName::Zenoh,
+        ..TransportArgs::default()
+    };
+    assert_eq!(TransportArgs::default().latency_note("r"), None);
+    let on_loopback = zenoh.latency_note("r").expect("a note");
+    assert!(
+        on_loopback.contains("CLOCK_MONOTONIC") && on_loopback.contains("all four hold"),
+        "{on_loopback}"
+    );
+    let remote = TransportArgs {
+        zenoh_listen: Some("tcp/192.0.2.7:7447".into()),
+        ..zenoh.clone()
+    };
+    let note = remote.latency_note("r").expect("a note");
+    assert!(note.contains("mean nothing") && note.contains("192.0.2.7"), "{note}");
 }

@@ -112,6 +112,9 @@ fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> Result<()> {
         what: "printing the report".into(),
         source: e,
     })?;
+    if let Some(note) = args.team.net.latency_note(&args.run) {
+        println!("{note}");
+    }
     if let Some(path) = &args.out.json {
         save("the results", path, "json", &|p| write_json(p, &spec, &report))?;
     }

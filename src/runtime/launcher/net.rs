@@ -63,6 +63,56 @@ impl TransportArgs {
         Ok(())
     }
 
+    /// What the world's latency figures mean over this transport, for its report
+    /// (`None` over iceoryx2, where every process is on one host). The commitment phase
+    /// and hop subtract CLOCK_MONOTONIC readings taken in two processes: comparable on one
+    /// host only. The act phase and the fusion phase are measured within one process.
+    pub fn latency_note(&self, run: &str) -> Option<String> {
+        // No Zenoh team runs in a build without the feature.
+        if self.transport != TransportName::Zenoh || !cfg!(feature = "zenoh") {
+            return None;
+        }
+        let endpoint = self.world_endpoint(run);
+        let host = endpoint.as_deref().and_then(|e| e.split_once('/')).map(|(_, a)| {
+            let host = a.rsplit_once(':').map_or(a, |(h, _)| h);
+            host.trim_start_matches('[').trim_end_matches(']').to_string()
+        });
+        let loopback = host
+            .as_deref()
+            .is_some_and(|h| h == "localhost" || h == "::1" || h.starts_with("127."));
+        let clocks = "over Zenoh, the commitment phase and hop subtract CLOCK_MONOTONIC readings of two \
+                      processes, comparable only on one host; the act and fusion phases are measured \
+                      within one process";
+        Some(match (loopback, endpoint) {
+            (true, Some(e)) => format!(
+                "{clocks}. This world listens on loopback ({e}): every process ran on this host, so all four hold."
+            ),
+            (false, Some(e)) => format!(
+                "{clocks}. This world listens on {e}: for robots on other hosts the commitment phase and hop mix clocks and mean nothing."
+            ),
+            (_, None) => format!(
+                "{clocks}. With robots on other hosts the commitment phase and hop mix clocks and mean nothing."
+            ),
+        })
+    }
+
+    /// The endpoint the world of run `run` listens on over Zenoh, as far as the options
+    /// say (a configuration file may say more).
+    #[cfg(feature = "zenoh")]
+    fn world_endpoint(&self, run: &str) -> Option<String> {
+        super::super::zenoh::ZenohOptions {
+            config: self.zenoh_config.clone(),
+            endpoint: self.zenoh_listen.clone(),
+            connect_timeout: Duration::ZERO,
+        }
+        .world_endpoint(run)
+    }
+
+    #[cfg(not(feature = "zenoh"))]
+    fn world_endpoint(&self, _run: &str) -> Option<String> {
+        None
+    }
+
     /// The options that pass the transport on to a child process.
     pub fn to_args(&self) -> Vec<String> {
         let name =
