@@ -36,13 +36,12 @@ pub enum TransportError {
         source: Box<dyn std::error::Error + Send + Sync>,
     },
     /// A Zenoh operation failed (the `zenoh` transport).
-    #[error("Zenoh transport: {what}: {source}")]
+    #[error("Zenoh transport: {what}: {reason}")]
     Zenoh {
         /// What was being done.
         what: String,
-        /// Zenoh's error.
-        #[source]
-        source: Box<dyn std::error::Error + Send + Sync>,
+        /// Why (Zenoh's error, as text: it says everything in one message).
+        reason: String,
     },
     /// A subscriber stopped reading: its buffer stayed full for the delivery timeout, and
     /// a strict endpoint's publish failed rather than overwrite or drop the message.

@@ -119,7 +119,7 @@ impl ZenohOptions {
                 // not always name the file.
                 std::fs::metadata(path).map_err(|e| TransportError::Zenoh {
                     what: format!("reading the Zenoh configuration {}", path.display()),
-                    source: Box::new(e),
+                    reason: e.to_string(),
                 })?;
                 ::zenoh::Config::from_file(path).map_err(bad(format!("the Zenoh configuration {}", path.display())))?
             }
@@ -180,7 +180,7 @@ impl ZenohOptions {
 fn check_endpoint(endpoint: &str) -> Result<(), TransportError> {
     let refuse = |why: String| TransportError::Zenoh {
         what: format!("the Zenoh endpoint {endpoint:?} (--zenoh-listen)"),
-        source: format!("{why}; an endpoint is PROTOCOL/HOST:PORT, such as tcp/127.0.0.1:7447").into(),
+        reason: format!("{why}; an endpoint is PROTOCOL/HOST:PORT, such as tcp/127.0.0.1:7447"),
     };
     let parsed = endpoint
         .parse::<::zenoh::config::EndPoint>()
@@ -211,10 +211,7 @@ fn zenoh_error(what: String, e: ::zenoh::Error) -> TransportError {
         }
         message.truncate(at);
     }
-    TransportError::Zenoh {
-        what,
-        source: message.into(),
-    }
+    TransportError::Zenoh { what, reason: message }
 }
 
 /// The key expression of `topic` in run `run` (`control/r<i>` for robot i's control).
@@ -256,7 +253,7 @@ impl Zenoh {
         if let Role::Tap(_) = role {
             return Err(TransportError::Zenoh {
                 what: "opening a tap".into(),
-                source: "taps observe a team over iceoryx2 only".into(),
+                reason: "taps observe a team over iceoryx2 only".into(),
             });
         }
         if let Role::Robot(i) = role {
@@ -349,7 +346,7 @@ fn open_session(
         })
         .map_err(|e| TransportError::Zenoh {
             what: "starting the thread that opens the Zenoh session".into(),
-            source: Box::new(e),
+            reason: e.to_string(),
         })?;
     let endpoint = options.world_endpoint(run);
     let whom = match (&role, &endpoint) {
@@ -379,7 +376,7 @@ fn open_session(
         )),
         Err(_) => Err(TransportError::Zenoh {
             what: format!("opening the Zenoh session {whom}"),
-            source: format!("it did not open within {:.1} s", limit.as_secs_f64()).into(),
+            reason: format!("it did not open within {:.1} s", limit.as_secs_f64()),
         }),
     }
 }

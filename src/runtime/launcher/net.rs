@@ -174,7 +174,7 @@ pub(super) fn open(
             let _ = startup;
             Err(TransportError::Zenoh {
                 what: "opening the Zenoh transport".into(),
-                source: "this fedaif was built without it; rebuild with `cargo build --release --features zenoh`"
+                reason: "this fedaif was built without it; rebuild with `cargo build --release --features zenoh`"
                     .into(),
             })
         }
