@@ -5,7 +5,8 @@
 //!
 //! 1. **One hop**: ping-pong latency between two processes (one-way = RTT / 2) for 7 B to
 //!    1 MiB, through fedaif's iceoryx2 transport, raw iceoryx2 and (in-process) crossbeam,
-//!    blocking and spinning, with the ratio fedaif / raw and the zero-copy check.
+//!    blocking and spinning, with the ratio fedaif / raw and the zero-copy check; with the
+//!    cargo feature `zenoh`, fedaif over Zenoh on loopback TCP too (blocking).
 //! 2. **Commitment round**: a chain of n = 2, 3, 5, 8, 16 robot processes, no-op planning.
 //! 3. **Bandwidth**: one publisher to n = 1, 3 subscriber processes.
 //! 4. **CPU** of a waiting robot in blocking, spin-then-block and spinning modes.
@@ -23,6 +24,8 @@ mod ipc {
     pub mod cpu;
     pub mod hop;
     pub mod report;
+    #[cfg(feature = "zenoh")]
+    pub mod zhop;
 }
 
 use std::collections::BTreeMap;
@@ -157,6 +160,8 @@ fn child(role: &str, json: &str) -> Result<()> {
     let r = match role {
         "hop-fedaif" => ipc::hop::fedaif(serde_json::from_str(json)?),
         "hop-raw" => ipc::hop::raw(serde_json::from_str(json)?),
+        #[cfg(feature = "zenoh")]
+        "hop-zenoh" => ipc::zhop::run(serde_json::from_str(json)?),
         "chain" => ipc::chain::robot(serde_json::from_str(json)?),
         "bw" => ipc::bw::run(serde_json::from_str(json)?),
         "cpu" => ipc::cpu::run(serde_json::from_str(json)?),
@@ -241,7 +246,7 @@ fn hop_params(plan: &Plan, sizes: &[Size], run: &str, side: u8, wait: Wait, out:
 fn hop_all(plan: &Plan, dir: &Path, sizes: &[Size], report: &mut Report) -> Result<()> {
     // Pinned: pinger on CPU 0, ponger on CPU 1 (or both on CPU 0: `true`). Left to the
     // scheduler, a pair moves between sharing a core and not, and its latencies with it.
-    let variants = [
+    let mut variants = vec![
         ("fedaif", Wait::Block, false),
         ("raw iceoryx2", Wait::Block, false),
         ("fedaif", Wait::Spin, false),
@@ -250,6 +255,10 @@ fn hop_all(plan: &Plan, dir: &Path, sizes: &[Size], report: &mut Report) -> Resu
         ("fedaif", Wait::Block, true),
         ("raw iceoryx2", Wait::Block, true),
     ];
+    // With the feature: fedaif's Zenoh transport on loopback TCP, beside iceoryx2.
+    if cfg!(feature = "zenoh") {
+        variants.push((ipc::report::ZENOH, Wait::Block, false));
+    }
     let mut merged: BTreeMap<HopKey, Vec<Vec<u64>>> = BTreeMap::new();
     let mut add = |key: HopKey, r: HopResult| {
         let slot = merged.entry(key).or_insert_with(|| vec![Vec::new(); sizes.len()]);
@@ -262,7 +271,11 @@ fn hop_all(plan: &Plan, dir: &Path, sizes: &[Size], report: &mut Report) -> Resu
         for &(variant, wait, shared) in &variants {
             let run = run_id("h");
             let out = dir.join(format!("{run}.json"));
-            let role = if variant == "fedaif" { "hop-fedaif" } else { "hop-raw" };
+            let role = match variant {
+                "fedaif" => "hop-fedaif",
+                ipc::report::ZENOH => "hop-zenoh",
+                _ => "hop-raw",
+            };
             let mut g = Group::new();
             g.spawn_on(
                 role,

@@ -41,9 +41,9 @@ use super::common::{self, STOP, check_deadline, entries, meta};
 /// Set-up deadline (services, peers).
 pub const SETUP: Duration = Duration::from_secs(10);
 /// Longest a ponger waits for the next ping.
-const IDLE: Duration = Duration::from_secs(30);
+pub const IDLE: Duration = Duration::from_secs(30);
 /// Longest a pinger waits for one answer once the exchange runs.
-const ANSWER: Duration = Duration::from_secs(5);
+pub const ANSWER: Duration = Duration::from_secs(5);
 
 /// How a receiver waits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
@@ -101,7 +101,7 @@ pub struct HopResult {
 
 /// The measuring loop shared by all variants: `exchange(size index, seq)` sends one ping
 /// and returns when its answer arrived.
-fn measure(p: &HopParams, mut exchange: impl FnMut(usize, u32, bool) -> Result<()>) -> Result<HopResult> {
+pub fn measure(p: &HopParams, mut exchange: impl FnMut(usize, u32, bool) -> Result<()>) -> Result<HopResult> {
     let mut seq = 0u32;
     let mut out = HopResult::default();
     for k in 0..p.entries.len() {
@@ -160,7 +160,7 @@ pub fn fedaif_send_to(
 /// Wait until `deadline` for a valid block accepted by `want(sender, round)`; returns its
 /// sender, round and entry count. Every block received is validated, as the runtime does.
 pub fn fedaif_recv(
-    t: &mut Iox2,
+    t: &mut dyn Transport,
     deadline: Instant,
     want: &dyn Fn(u16, u32) -> bool,
 ) -> Result<Option<(u16, u32, usize)>> {

@@ -12,6 +12,9 @@ use super::common::Size;
 use super::cpu::CpuResult;
 use super::hop::Wait;
 
+/// The hop variant of fedaif's Zenoh transport (cargo feature `zenoh`).
+pub const ZENOH: &str = "fedaif over Zenoh";
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub struct HopKey {
     pub variant: &'static str,
@@ -256,6 +259,36 @@ impl Report {
                     us(c.p999),
                     ratio(f.p50, r.p50),
                     ratio(f.p99, r.p99),
+                );
+            }
+            let _ = writeln!(s);
+        }
+        if self.hops.keys().any(|k| k.variant == ZENOH) {
+            let _ = writeln!(
+                s,
+                "### fedaif over Zenoh (loopback TCP, the world's endpoint and a client robot), blocking, separate cores\n"
+            );
+            let _ = writeln!(
+                s,
+                "| size | bytes | Zenoh p50 | p99 | p99.9 | iceoryx2 p50 | p99 | p99.9 | Zenoh/iceoryx2 p50 | Zenoh/iceoryx2 p99 |"
+            );
+            let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+            for (k, z) in self.sizes.iter().enumerate() {
+                let zn = self.one_way(ZENOH, Wait::Block, k);
+                let f = self.one_way("fedaif", Wait::Block, k);
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {} | {} | {} | {} | {} | {} | {:.2} | {:.2} |",
+                    z.label,
+                    z.wire,
+                    us(zn.p50),
+                    us(zn.p99),
+                    us(zn.p999),
+                    us(f.p50),
+                    us(f.p99),
+                    us(f.p999),
+                    ratio(zn.p50, f.p50),
+                    ratio(zn.p99, f.p99),
                 );
             }
             let _ = writeln!(s);
