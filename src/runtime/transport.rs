@@ -2,7 +2,7 @@
 //! world, actions to the world, increment blocks among robots), published by writing in
 //! place and received by borrowing, so that a shared-memory transport copies nothing.
 //! [`InProc`] is the in-process transport (threads and channels); the iceoryx2
-//! transport lives in `iox2.rs`.
+//! transport lives in `iox2.rs`, the Zenoh transport (feature `zenoh`) in `zenoh.rs`.
 
 use std::time::{Duration, Instant};
 
@@ -34,6 +34,14 @@ pub enum TransportError {
         /// The iceoryx2 error.
         #[source]
         source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// A Zenoh operation failed (the `zenoh` transport).
+    #[error("Zenoh transport: {what}: {reason}")]
+    Zenoh {
+        /// What was being done.
+        what: String,
+        /// Why (Zenoh's error, as text: it says everything in one message).
+        reason: String,
     },
     /// A subscriber stopped reading: its buffer stayed full for the delivery timeout, and
     /// a strict endpoint's publish failed rather than overwrite or drop the message.
