@@ -448,8 +448,9 @@ fn supervise(team: &Team, parties: &mut [Party], stop: &AtomicBool, soaker: &mut
 
 /// Remove the specification files, secrets and trace directories of launchers that are
 /// no longer running (killed before they could remove their own):
-/// `fedaif-<pid>-<run>.spec.json`, `fedaif-<pid>-<run>.secret` and
-/// `fedaif-<pid>-<run>.trace` in the temporary directory, whose `<pid>` has no process.
+/// `fedaif-<pid>-<run>.spec.json`, `fedaif-<pid>-<run>.secret`,
+/// `fedaif-<pid>-<run>.trace` and a secret's temporary `fedaif-<pid>-<run>.tmp<writer>`
+/// in the temporary directory, whose `<pid>` (and `<writer>`) has no process.
 /// A live launcher's files are never touched.
 fn remove_stale_spec_files() {
     let Ok(entries) = std::fs::read_dir(std::env::temp_dir()) else {
@@ -461,7 +462,13 @@ fn remove_stale_spec_files() {
             continue;
         };
         let trace_dir = rest.ends_with(".trace");
-        if !rest.ends_with(".spec.json") && !rest.ends_with(".secret") && !trace_dir {
+        // A secret's temporary file (`fedaif-<pid>-<run>.tmp<writer pid>`, see
+        // `RunSecret::create`), left by a process killed while it wrote the secret.
+        let writer = rest
+            .rsplit_once(".tmp")
+            .and_then(|(_, w)| w.parse::<u32>().ok())
+            .filter(|w| *w != std::process::id() && !Path::new(&format!("/proc/{w}")).exists());
+        if !rest.ends_with(".spec.json") && !rest.ends_with(".secret") && !trace_dir && writer.is_none() {
             continue;
         }
         let Some(pid) = rest.split('-').next().and_then(|p| p.parse::<u32>().ok()) else {
@@ -585,5 +592,42 @@ fn write_out_dir<T: Testbed>(dir: &Path, info: &RunInfo<'_, T>) -> Result<()> {
             what: format!("writing the report in {}", dir.display()),
             source: std::io::Error::other(e.to_string()),
         }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A pid above Linux's largest (2²² = 4,194,304), which no process can have.
+    const NO_PROCESS: u32 = 4_194_305;
+
+    #[test]
+    fn stale_files_of_dead_launchers_are_removed_and_live_ones_kept() {
+        let dir = std::env::temp_dir();
+        let me = std::process::id();
+        let run = format!("stale-unit-{me}");
+        let stale = [
+            format!("fedaif-{NO_PROCESS}-{run}.spec.json"),
+            format!("fedaif-{NO_PROCESS}-{run}.secret"),
+            // A secret's temporary file, its writer killed before it linked or removed it.
+            format!("fedaif-{NO_PROCESS}-{run}.tmp{NO_PROCESS}"),
+        ];
+        let live = [
+            format!("fedaif-{me}-{run}.spec.json"),
+            // Still being written by a live process (this one).
+            format!("fedaif-{NO_PROCESS}-{run}-b.tmp{me}"),
+        ];
+        for name in stale.iter().chain(&live) {
+            std::fs::write(dir.join(name), b"x").expect("a file in the temporary directory");
+        }
+        remove_stale_spec_files();
+        for name in &stale {
+            assert!(!dir.join(name).exists(), "{name} was left behind");
+        }
+        for name in &live {
+            assert!(dir.join(name).exists(), "{name} was removed");
+            std::fs::remove_file(dir.join(name)).expect("cleaning up");
+        }
     }
 }
