@@ -146,7 +146,8 @@ fn encoder_leaves_buffer_untouched_on_error() {
 /// else is refused by the encoder and, on the wire, by the decoder.
 #[test]
 fn requests_carry_whole_rounds() {
-    let m = meta(FamilyKind::Finite, BlockKind::Request, Encoding::F64, 4);
+    // A team of 4: entries 0..4 ask for realized messages, 4..8 for anticipated ones.
+    let m = meta(FamilyKind::Finite, BlockKind::Request, Encoding::F64, 8);
     let (idx, val) = ([0u16, 0, 3], [0.0, 4_294_967_295.0, 17.0]);
     let mut buf = vec![0; block_len(3, Encoding::F64)];
     encode_entries_into(&mut buf, &m, &idx, &val).unwrap();
