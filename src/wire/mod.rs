@@ -151,6 +151,22 @@ impl BlockKind {
         }
     }
 
+    /// The kinds that carry a piece of an anticipated message.
+    pub const ANTICIPATED_PIECES: [BlockKind; 4] = [
+        Self::Anticipated,
+        Self::PlannedReadings,
+        Self::PlannedVisits,
+        Self::ResourceChange,
+    ];
+
+    /// The kinds that carry a piece of a realized message.
+    pub const REALIZED_PIECES: [BlockKind; 2] = [Self::Realized, Self::ResourceRealized];
+
+    /// Whether this kind carries a piece of an anticipated message.
+    pub fn is_anticipated_piece(self) -> bool {
+        Self::ANTICIPATED_PIECES.contains(&self)
+    }
+
     /// Whether indices may repeat (nondecreasing instead of strictly increasing).
     pub fn allows_repeats(self) -> bool {
         matches!(self, Self::PlannedReadings | Self::Request)

@@ -144,31 +144,31 @@ impl Gaps {
     /// How long to wait for a predecessor's message before asking the world for it:
     /// twice the median recent gap, at least [`ASK_FLOOR`] (1 ms while no gap is known).
     pub(super) fn ask_after(&self) -> Duration {
-        if self.recent.len() < GAP_WINDOW / 4 {
-            return Duration::from_millis(1);
-        }
-        self.median().saturating_mul(2).max(ASK_FLOOR)
-    }
-
-    fn median(&self) -> Duration {
-        let mut sorted: Vec<Duration> = self.recent.iter().copied().collect();
-        sorted.sort_unstable();
-        sorted[sorted.len() / 2]
+        self.median()
+            .map_or(Duration::from_millis(1), |m| m.saturating_mul(2).max(ASK_FLOOR))
     }
 
     /// The patience for the next wait, at most `cap`.
     pub(super) fn patience(&self, cap: Duration) -> Duration {
+        self.median()
+            .map_or(cap, |m| m.saturating_mul(GAP_FACTOR).max(GAP_FLOOR).min(cap))
+    }
+
+    /// The median recent gap, once [`GAP_WINDOW`] / 4 gaps are known.
+    fn median(&self) -> Option<Duration> {
         if self.recent.len() < GAP_WINDOW / 4 {
-            return cap;
+            return None;
         }
-        self.median().saturating_mul(GAP_FACTOR).max(GAP_FLOOR).min(cap)
+        let mut sorted: Vec<Duration> = self.recent.iter().copied().collect();
+        sorted.sort_unstable();
+        Some(sorted[sorted.len() / 2])
     }
 }
 
 impl<T: Testbed> Robot<'_, T> {
-    /// How long to wait for a predecessor's anticipated message (or missing realized
-    /// messages before planning): in tolerant mode adapted to the team's recent gaps
-    /// ([`Gaps`]), in strict mode the whole `cap` (the phase timeout).
+    /// How long to wait for a predecessor's anticipated message: in tolerant mode adapted
+    /// to the team's recent gaps ([`Gaps`]), in strict mode the whole `cap` (the phase
+    /// timeout).
     fn predecessor_patience(&self, cap: Duration) -> Duration {
         if self.spec.tolerant() {
             self.gaps.patience(cap)

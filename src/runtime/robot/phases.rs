@@ -14,7 +14,7 @@ use crate::plan::{AnticipatedMessage, EpistemicMode, PlanCodec};
 use crate::round::Realized;
 use crate::round::member::PlanOf;
 use crate::testbed::Testbed;
-use crate::wire::{BlockKind, Encoding};
+use crate::wire::BlockKind;
 
 impl<T: Testbed> Robot<'_, T> {
     /// The rounds and episodes, from the robot's admission until the world's last Shutdown.
@@ -188,19 +188,13 @@ impl<T: Testbed> Robot<'_, T> {
             if start.elapsed() >= patience {
                 return Ok(false);
             }
-            let _span = trace::span("repair", Some(round));
-            let mut meta = self.meta(BlockKind::Request, self.id as u16, round);
-            // Round numbers need every bit: requests always travel in f64.
-            meta.encoding = Encoding::F64;
-            let ask = [self.spec.team() + s];
-            publish_block(
+            self.request(
                 t,
                 Some(&[Addressee::World]),
-                &meta,
-                Entries::Pairs(&ask, &[f64::from(round)]),
-                &mut self.inbox.counters,
+                round,
+                &[self.spec.team() + s],
+                &[f64::from(round)],
             )?;
-            self.inbox.counters.requests += 1;
             ask_after = ask_after.saturating_mul(2);
         }
     }

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use super::super::RuntimeError;
 use super::super::protocol::{Body, Kind};
 use super::super::trace;
-use super::super::transport::Transport;
+use super::super::transport::{Addressee, Transport};
 use super::{Entries, Robot, publish_block};
 use crate::family::{ConjugateFamily, SparseVec};
 use crate::fusion::{Admission, IncrementId};
@@ -137,17 +137,31 @@ impl<T: Testbed> Robot<'_, T> {
         if self.last_request.is_none_or(|at| at.elapsed() >= REQUEST_RETRY) {
             let missing = self.missing(REQUEST_MAX, true);
             if !missing.is_empty() {
-                let _span = trace::span("repair", Some(self.inbox.current_round));
-                let mut meta = self.meta(BlockKind::Request, self.id as u16, self.inbox.current_round);
-                // Round numbers need every bit: requests always travel in f64.
-                meta.encoding = Encoding::F64;
                 let idx: Vec<u16> = missing.iter().map(|x| x.0).collect();
                 let val: Vec<f64> = missing.iter().map(|x| f64::from(x.1)).collect();
-                publish_block(t, None, &meta, Entries::Pairs(&idx, &val), &mut self.inbox.counters)?;
-                self.inbox.counters.requests += 1;
+                self.request(t, None, self.inbox.current_round, &idx, &val)?;
                 self.last_request = Some(Instant::now());
             }
         }
+        Ok(())
+    }
+
+    /// Publish a request block (wire kind 8) of this robot's `round` with the entries
+    /// (`idx`, `val`), to `to` (everyone when `None`), and count it.
+    pub(super) fn request(
+        &mut self,
+        t: &mut dyn Transport,
+        to: Option<&[Addressee]>,
+        round: u32,
+        idx: &[u16],
+        val: &[f64],
+    ) -> Result<(), RuntimeError> {
+        let _span = trace::span("repair", Some(round));
+        let mut meta = self.meta(BlockKind::Request, self.id as u16, round);
+        // Round numbers need every bit: requests always travel in f64.
+        meta.encoding = Encoding::F64;
+        publish_block(t, to, &meta, Entries::Pairs(idx, val), &mut self.inbox.counters)?;
+        self.inbox.counters.requests += 1;
         Ok(())
     }
 

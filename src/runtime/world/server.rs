@@ -140,42 +140,33 @@ impl<T: Testbed> Server<'_, T> {
         let team = self.spec.team();
         for (q, wanted) in requests {
             for (s, round) in wanted {
-                if s >= team {
-                    // An anticipated message (index team + sender): answered at once,
-                    // waking only the robot that asked.
-                    let sender = s - team;
-                    for kind in [
-                        BlockKind::Anticipated,
-                        BlockKind::PlannedReadings,
-                        BlockKind::PlannedVisits,
-                        BlockKind::ResourceChange,
-                    ] {
-                        if let Some(bytes) = self.w.archive.get(&(round, sender, kind.code())) {
-                            t.publish_to(
-                                Topic::Blocks,
-                                &[Addressee::Robot(usize::from(q))],
-                                bytes.len(),
-                                &mut |b| {
-                                    b.copy_from_slice(bytes);
-                                    Ok(())
-                                },
-                            )?;
-                            self.res.archive_answers += 1;
-                        }
+                // Index team + sender asks for an anticipated message: answered at once,
+                // waking only the robot that asked. A realized message is answered from
+                // the second request on (the peers had their chance).
+                let (sender, kinds, to): (u16, &[BlockKind], Option<[Addressee; 1]>) = if s >= team {
+                    (
+                        s - team,
+                        &BlockKind::ANTICIPATED_PIECES,
+                        Some([Addressee::Robot(usize::from(q))]),
+                    )
+                } else {
+                    let n = self.asked.entry((q, s, round)).or_default();
+                    *n = n.saturating_add(1);
+                    if *n < 2 {
+                        continue;
                     }
-                    continue;
-                }
-                let n = self.asked.entry((q, s, round)).or_default();
-                *n = n.saturating_add(1);
-                if *n < 2 {
-                    continue;
-                }
-                for kind in [BlockKind::Realized, BlockKind::ResourceRealized] {
-                    if let Some(bytes) = self.w.archive.get(&(round, s, kind.code())) {
-                        t.publish(Topic::Blocks, bytes.len(), &mut |b| {
+                    (s, &BlockKind::REALIZED_PIECES, None)
+                };
+                for kind in kinds {
+                    if let Some(bytes) = self.w.archive.get(&(round, sender, kind.code())) {
+                        let mut fill = |b: &mut [u8]| {
                             b.copy_from_slice(bytes);
                             Ok(())
-                        })?;
+                        };
+                        match &to {
+                            Some(to) => t.publish_to(Topic::Blocks, to, bytes.len(), &mut fill)?,
+                            None => t.publish(Topic::Blocks, bytes.len(), &mut fill)?,
+                        }
                         self.res.archive_answers += 1;
                     }
                 }

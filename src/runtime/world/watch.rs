@@ -121,12 +121,7 @@ impl<T: Testbed> Watch<T> {
             }
             // Anticipated pieces are kept too (the first copy), so that a robot whose
             // copies were all lost can ask for them and have them at once.
-            BlockKind::Anticipated
-            | BlockKind::PlannedReadings
-            | BlockKind::PlannedVisits
-            | BlockKind::ResourceChange
-                if m.round >= self.first_round =>
-            {
+            kind if kind.is_anticipated_piece() && m.round >= self.first_round => {
                 self.archive
                     .entry((m.round, m.sender, kind.code()))
                     .or_insert_with(|| bytes.to_vec());
