@@ -549,7 +549,7 @@ fn unwritable_outputs_are_refused_before_the_team_starts() {
 /// natural parameters bit for bit (f64 encoding).
 #[test]
 fn every_testbed_as_processes_equals_its_in_process_run() {
-    use fedaif::testbed::{Testbed, TestbedArgs, TestbedName, Visit};
+    use fedaif::testbed::{Testbed, TestbedName, Visit};
 
     struct Check<'a>(&'a Path);
     impl Visit for Check<'_> {
@@ -570,50 +570,8 @@ fn every_testbed_as_processes_equals_its_in_process_run() {
             let status = wait_with_deadline(&mut child, Duration::from_secs(60), "the team");
             assert!(status.success(), "{}: {status}", T::NAME);
             let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-            // The launcher's defaults, as `team` above passes them.
-            let cfg = T::configure(&TestbedArgs {
-                map: "7x8".into(),
-                robots: 3,
-                prior_logodds: 0.0,
-                field: None,
-                truncate: None,
-            })
-            .unwrap();
-            let arm = Arm::parse("CF-CP-exact", None).unwrap();
-            assert_eq!(report["episodes"].as_array().unwrap().len(), 2, "{}", T::NAME);
-            for ep in report["episodes"].as_array().unwrap() {
-                let trial = ep["trial"].as_u64().unwrap();
-                let mut traces = Vec::new();
-                let m = fedaif::round::run_trial_traced::<T>(&cfg, 3, trial, &arm, &mut |r| traces.push(r.clone()));
-                assert_eq!(ep["reward"].as_f64().unwrap(), m.reward, "{} trial {trial}", T::NAME);
-                for robot in 0..3 {
-                    let want: Vec<String> = traces
-                        .iter()
-                        .flat_map(|r| r.actions.iter())
-                        .filter(|(i, _, _)| *i == robot)
-                        .map(|(_, t, a)| format!("{t}:{a:?}"))
-                        .collect();
-                    let got: Vec<String> = ep["actions"][robot]
-                        .as_array()
-                        .unwrap()
-                        .iter()
-                        .map(|v| v.as_str().unwrap().to_string())
-                        .collect();
-                    assert_eq!(got, want, "{} trial {trial} robot {robot}: actions", T::NAME);
-                    let eta: Vec<f64> = ep["final_eta"][robot]
-                        .as_array()
-                        .unwrap()
-                        .iter()
-                        .map(|v| v.as_f64().unwrap())
-                        .collect();
-                    assert_eq!(
-                        eta,
-                        traces.last().unwrap().eta[robot],
-                        "{} trial {trial} robot {robot}",
-                        T::NAME
-                    );
-                }
-            }
+            // Compared with the in-process run at the launcher's defaults, as `team` passes them.
+            common::assert_equals_in_process::<T>(&report);
         }
     }
 

@@ -11,7 +11,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use fedaif::experiment::Arm;
 use fedaif::runtime::iox2::Role;
 use fedaif::runtime::transport::TransportError;
 use fedaif::runtime::zenoh::{Zenoh, ZenohOptions, default_port};
@@ -73,7 +72,7 @@ fn text(b: &[u8]) -> String {
 /// natural parameters bit for bit (f64 encoding).
 #[test]
 fn every_testbed_over_zenoh_equals_its_in_process_run() {
-    use fedaif::testbed::{Testbed, TestbedArgs, TestbedName, Visit};
+    use fedaif::testbed::{Testbed, TestbedName, Visit};
 
     struct Check<'a>(&'a Path);
     impl Visit for Check<'_> {
@@ -107,50 +106,7 @@ fn every_testbed_over_zenoh_equals_its_in_process_run() {
                 "the report says what its latencies mean over Zenoh: {stdout}"
             );
             let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-            let cfg = T::configure(&TestbedArgs {
-                map: "7x8".into(),
-                robots: 3,
-                prior_logodds: 0.0,
-                field: None,
-                truncate: None,
-            })
-            .unwrap();
-            let arm = Arm::parse("CF-CP-exact", None).unwrap();
-            let episodes = report["episodes"].as_array().unwrap();
-            assert_eq!(episodes.len(), 2, "{}", T::NAME);
-            for ep in episodes {
-                let trial = ep["trial"].as_u64().unwrap();
-                let mut traces = Vec::new();
-                let m = fedaif::round::run_trial_traced::<T>(&cfg, 3, trial, &arm, &mut |r| traces.push(r.clone()));
-                assert_eq!(ep["reward"].as_f64().unwrap(), m.reward, "{} trial {trial}", T::NAME);
-                for robot in 0..3 {
-                    let want: Vec<String> = traces
-                        .iter()
-                        .flat_map(|r| r.actions.iter())
-                        .filter(|(i, _, _)| *i == robot)
-                        .map(|(_, t, a)| format!("{t}:{a:?}"))
-                        .collect();
-                    let got: Vec<String> = ep["actions"][robot]
-                        .as_array()
-                        .unwrap()
-                        .iter()
-                        .map(|v| v.as_str().unwrap().to_string())
-                        .collect();
-                    assert_eq!(got, want, "{} trial {trial} robot {robot}: actions", T::NAME);
-                    let eta: Vec<f64> = ep["final_eta"][robot]
-                        .as_array()
-                        .unwrap()
-                        .iter()
-                        .map(|v| v.as_f64().unwrap())
-                        .collect();
-                    assert_eq!(
-                        eta,
-                        traces.last().unwrap().eta[robot],
-                        "{} trial {trial} robot {robot}",
-                        T::NAME
-                    );
-                }
-            }
+            common::assert_equals_in_process::<T>(&report);
         }
     }
 

@@ -264,3 +264,56 @@ pub fn pids_with(needle: &str) -> Vec<i32> {
     }
     out
 }
+
+/// Check a team's `--json` report (3 robots, seed 3, two episodes of the launcher's
+/// default testbed settings, arm CF-CP-exact) against the in-process run of the same
+/// trials: rewards, every robot's actions, and the final natural parameters bit for bit.
+#[allow(dead_code)]
+pub fn assert_equals_in_process<T: fedaif::testbed::Testbed>(report: &serde_json::Value) {
+    use fedaif::experiment::Arm;
+    use fedaif::testbed::TestbedArgs;
+    let cfg = T::configure(&TestbedArgs {
+        map: "7x8".into(),
+        robots: 3,
+        prior_logodds: 0.0,
+        field: None,
+        truncate: None,
+    })
+    .unwrap();
+    let arm = Arm::parse("CF-CP-exact", None).unwrap();
+    let episodes = report["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len(), 2, "{}", T::NAME);
+    for ep in episodes {
+        let trial = ep["trial"].as_u64().unwrap();
+        let mut traces = Vec::new();
+        let m = fedaif::round::run_trial_traced::<T>(&cfg, 3, trial, &arm, &mut |r| traces.push(r.clone()));
+        assert_eq!(ep["reward"].as_f64().unwrap(), m.reward, "{} trial {trial}", T::NAME);
+        for robot in 0..3 {
+            let want: Vec<String> = traces
+                .iter()
+                .flat_map(|r| r.actions.iter())
+                .filter(|(i, _, _)| *i == robot)
+                .map(|(_, t, a)| format!("{t}:{a:?}"))
+                .collect();
+            let got: Vec<String> = ep["actions"][robot]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_str().unwrap().to_string())
+                .collect();
+            assert_eq!(got, want, "{} trial {trial} robot {robot}: actions", T::NAME);
+            let eta: Vec<f64> = ep["final_eta"][robot]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            assert_eq!(
+                eta,
+                traces.last().unwrap().eta[robot],
+                "{} trial {trial} robot {robot}",
+                T::NAME
+            );
+        }
+    }
+}
