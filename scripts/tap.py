@@ -1,15 +1,16 @@
 #!/usr/bin/env python3
-"""Tap a running fedaif team: subscribe to its block service over iceoryx2 and decode blocks.
+"""Tap a running fedaif team: subscribe to its block streams over iceoryx2 and decode blocks.
 
 Usage: python3 scripts/tap.py --run RUN [--count N] [--timeout S]
 
-Opens (never creates) the service `fedaif/<RUN>/blocks` under the fedaif iceoryx2
-configuration (file prefix `fedaif_`), as one subscriber of the spare ones the team leaves
-for taps, and prints one line per block received: kind name, sender, round, count and the
-entries, decoded by `decode_block` of scripts/decode_block.py (docs/wire-format.md,
-"Reading a live team"). It exits after N blocks, after S seconds, or as soon as the team
-has ended (the block service has no publisher left), with status 0 if it decoded at
-least one block and 1 otherwise (2 if the service cannot be opened). Needs
+Every party of a team publishes its blocks on a stream of its own: `fedaif/<RUN>/blocks/world`
+and `fedaif/<RUN>/blocks/robot<i>`. The tap opens (never creates) each of them under the
+fedaif iceoryx2 configuration (file prefix `fedaif_`), as one subscriber of the spare ones
+the team leaves for taps, and prints one line per block received: kind name, sender, round,
+count and the entries, decoded by `decode_block` of scripts/decode_block.py
+(docs/wire-format.md, "Reading a live team"). It exits after N blocks, after S seconds, or
+as soon as the team has ended (no stream has a publisher left), with status 0 if it decoded
+at least one block and 1 otherwise (2 if the streams cannot be opened). Needs
 `pip install iceoryx2==0.10.0`.
 """
 import argparse
@@ -47,15 +48,16 @@ def fedaif_config():
     return cfg
 
 
-def open_blocks(node, run):
-    """Open the team's block service as it is: Rust's `[u8]` slice (alignment 1).
+def open_blocks(node, run, party):
+    """Open the block stream of `party` (`world`, `robot<i>`, `tap<k>`) as it is: Rust's
+    `[u8]` slice (alignment 1).
 
     `Slice[ctypes.c_uint8]` is a dynamic payload with type name "u8", size 1 (a slice of
     `ctypes.c_char` or `c_byte` would be "c_char"/"i8" and fail with IncompatibleTypes);
     the user header is "()" as on the Rust side. Only `open()` is used and no limit is
     requested, so a tap can neither create the service nor change it.
     """
-    name = iox2.ServiceName.new(f"fedaif/{run}/blocks")
+    name = iox2.ServiceName.new(f"fedaif/{run}/blocks/{party}")
     return (
         node.service_builder(name)
         .publish_subscribe(iox2.Slice[ctypes.c_uint8])
@@ -64,7 +66,7 @@ def open_blocks(node, run):
 
 
 def publishers(service):
-    """Publishers connected to the service now (the world's and every robot's)."""
+    """Publishers connected to the service now (one at most: the stream's owner)."""
     n = service.dynamic_config.number_of_publishers
     return n() if callable(n) else n
 
@@ -84,31 +86,52 @@ def main():
     )
     node.wait(NOW)  # installs iceoryx2's SIGINT/SIGTERM handler (until then SIGTERM kills)
     deadline = time.monotonic() + args.timeout
-    service = None
-    while service is None:
+    # The first party of a team to start creates every stream, the observers' (`tap0` to
+    # `tap3`) last: once `tap0` is there, the world's and every robot's are too.
+    while True:
         try:
-            service = open_blocks(node, args.run)
+            open_blocks(node, args.run, "tap0")
+            break
         except iox2.PublishSubscribeOpenError as e:
             # The team may still be starting: retry until the deadline.
             if time.monotonic() >= deadline:
-                print(f"tap: cannot open fedaif/{args.run}/blocks: {e!r}", file=sys.stderr)
+                print(f"tap: cannot open fedaif/{args.run}/blocks/tap0: {e!r}", file=sys.stderr)
                 return 2
             time.sleep(0.1)
+    services = [("world", open_blocks(node, args.run, "world"))]
+    while True:
+        party = f"robot{len(services) - 1}"
+        try:
+            services.append((party, open_blocks(node, args.run, party)))
+        except iox2.PublishSubscribeOpenError:
+            break  # past the last robot of the team
+    subscribers = []
     try:
-        # One of the spare subscribers the team leaves for taps (buffer: the service's 64
-        # samples per publisher).
-        subscriber = service.subscriber_builder().create()
+        for party, service in services:
+            # One of the spare subscribers the team leaves for taps (buffer: the
+            # service's 64 samples).
+            subscribers.append(service.subscriber_builder().create())
     except iox2.SubscriberCreateError as e:
-        print(f"tap: no subscriber slot on fedaif/{args.run}/blocks: {e!r}", file=sys.stderr)
+        print(f"tap: no subscriber slot on fedaif/{args.run}/blocks/{party}: {e!r}", file=sys.stderr)
+        for sub in subscribers:
+            sub.delete()
         return 2
+    print(f"tap: reading {len(services)} streams (the world and {len(services) - 1} robots)", file=sys.stderr)
 
     decoded = bad = 0
     seen_publishers = False
+    next_stream = 0
     try:
         while time.monotonic() < deadline and not (args.count and decoded >= args.count):
-            sample = subscriber.receive()
+            sample = None
+            for k in range(len(subscribers)):  # round robin: no stream starves the others
+                j = (next_stream + k) % len(subscribers)
+                sample = subscribers[j].receive()
+                if sample is not None:
+                    next_stream = j + 1
+                    break
             if sample is None:
-                live = publishers(service)
+                live = sum(publishers(service) for _, service in services)
                 if live > 0:
                     seen_publishers = True
                 elif seen_publishers:  # not before the team's first publisher is up
@@ -139,7 +162,8 @@ def main():
     except iox2.NodeWaitFailure:
         print("tap: interrupted", file=sys.stderr)
     finally:
-        subscriber.delete()  # leave the team's subscriber slot free again
+        for sub in subscribers:
+            sub.delete()  # leave the team's subscriber slots free again
     print(f"tap: decoded {decoded} blocks, {bad} undecodable", file=sys.stderr)
     return 0 if decoded > 0 else 1
 

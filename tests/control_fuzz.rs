@@ -274,6 +274,7 @@ fn body() -> impl Strategy<Value = Body<RockSample>> {
             fingerprint,
             pid,
             reserved: 0,
+            publisher: [0; 16],
             mac: [0; 32],
         })),
         (any::<bool>(), cell()).prop_map(|(rejoin, state)| Body::Start(Start { rejoin, state })),
@@ -547,6 +548,7 @@ fn forged_hello_changes_nothing() {
         fingerprint,
         pid: 3,
         reserved: 0,
+        publisher: [0; 16],
         mac: [0; 32],
     };
     let mut other_key = hello(spec().fingerprint());

@@ -352,6 +352,153 @@ fn hostile_blocks_are_dropped_counted_and_change_no_belief() {
     assert_eq!(iox_files(), before, "iceoryx2 files left behind");
 }
 
+/// The probe of a forger, over real processes: an observer (a tap, which holds a block
+/// stream of its own) publishes well-formed realized blocks in robot 1's name, one round
+/// ahead of robot 1 and with the ids robot 1 will use, all through a strict team's 300
+/// episodes; a second endpoint of robot 1 tries to take robot 1's stream. The second
+/// endpoint is refused; the forged blocks change nothing (actions, rewards and final
+/// natural parameters equal the in-process run bit for bit), every robot and the world
+/// count them by cause, and nothing of robot 1's own is counted as wrong.
+#[test]
+fn a_forger_in_robot_1s_name_changes_nothing_and_is_counted_by_cause() {
+    use fedaif::family::{FamilyKind, SparseVec};
+    use fedaif::runtime::iox2::{Iox2, Role};
+    use fedaif::runtime::{Topic, Transport, TransportError};
+    use fedaif::wire::{self, BlockKind, BlockMeta, Encoding};
+
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iox_files();
+    let run = format!("forger-{}", std::process::id());
+    let json = std::env::temp_dir().join(format!("fedaif-forger-{}.json", std::process::id()));
+    let mut child = team(&run, &["--episodes", "300", "--json", json.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_team(&run, 5);
+    let forged_block = |round: u32| {
+        let meta = BlockMeta {
+            family: FamilyKind::Finite,
+            kind: BlockKind::Realized,
+            encoding: Encoding::F64,
+            sender: 1,
+            round,
+            dim: 8,
+        };
+        wire::encode(&meta, &SparseVec::from_parts(vec![0, 3], vec![1e6, 5e5]).unwrap()).unwrap()
+    };
+    let (published, status, second) = {
+        let mut tap = Iox2::open(&run, Role::Tap(0), 3).expect("a tap joins the team");
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while tap.subscriber_count(Topic::Blocks) < 5 {
+            assert!(Instant::now() < deadline, "the team did not subscribe");
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        // A second robot 1 cannot take robot 1's stream while robot 1 holds it.
+        let second = Iox2::open(&run, Role::Robot(1), 3).map(|_| ()).map_err(|e| match e {
+            TransportError::PublisherTaken { party, holder, .. } => format!("{party}: {holder}"),
+            other => format!("another error: {other}"),
+        });
+        let mut published = 0u64;
+        let mut forged_rounds = std::collections::BTreeSet::new();
+        let deadline = Instant::now() + Duration::from_secs(120);
+        let status = loop {
+            // Robot 1's blocks tell the round; the forger goes one round ahead.
+            let mut ahead = Vec::new();
+            tap.poll(Duration::from_millis(2), &mut |_, b| {
+                if let Ok(v) = wire::decode(b) {
+                    if v.meta().sender == 1 {
+                        ahead.push(v.meta().round + 1);
+                    }
+                }
+            })
+            .unwrap();
+            for round in ahead {
+                if forged_rounds.insert(round) {
+                    let bytes = forged_block(round);
+                    if tap
+                        .publish(Topic::Blocks, bytes.len(), &mut |b| {
+                            b.copy_from_slice(&bytes);
+                            Ok(())
+                        })
+                        .is_ok()
+                    {
+                        published += 1;
+                    }
+                }
+            }
+            if let Some(s) = child.try_wait().unwrap() {
+                break s;
+            }
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!("the team did not finish within 120 s");
+            }
+        };
+        (published, status, second)
+    };
+    assert!(status.success(), "{status}");
+    let holder = second.expect_err("a second publisher for robot 1's stream was created");
+    assert!(holder.starts_with("robot 1: node \"fedaif-robot1-"), "{holder}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    std::fs::remove_file(&json).unwrap();
+    assert!(published >= 30, "the forger published only {published} blocks");
+    // The world counts what it read of them by cause, and nothing else.
+    let causes = report["rejected_by_cause"].as_object().unwrap();
+    let at_world = causes.get("ObserverStream").and_then(|v| v.as_u64()).unwrap_or(0);
+    assert!(
+        at_world >= 1 && at_world <= published,
+        "{at_world} of {published}: {causes:?}"
+    );
+    assert_eq!(causes.len(), 1, "only the forged blocks are refused: {causes:?}");
+    assert_eq!(report["rejected_blocks"].as_u64(), Some(at_world));
+    // Every robot counts them (robot 1 too, which reads the tap's stream like the
+    // others), and none refused anything else.
+    let by_robot: Vec<u64> = report["resilience"]["forged_by_robot"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .collect();
+    assert_eq!(by_robot.len(), 3);
+    for (i, n) in by_robot.iter().enumerate() {
+        assert!(*n >= 1 && *n <= published, "robot {i} counted {n} of {published}");
+    }
+    let robots = &report["resilience"]["robots"];
+    assert_eq!(robots["rejected"].as_u64(), Some(0), "{robots}");
+    // No belief changed: every episode equals the in-process run, bit for bit.
+    let cfg = RsConfig::new(7, 8, 3);
+    let a = Arm::parse("CF-CP-exact", None).unwrap();
+    let episodes = report["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len(), 300);
+    for ep in episodes {
+        let trial = ep["trial"].as_u64().unwrap();
+        let mut traces = Vec::new();
+        let m = run_trial_traced(&cfg, 3, trial, &a, &mut |r| traces.push(r.clone()));
+        assert_eq!(ep["reward"].as_f64().unwrap(), m.reward, "trial {trial}: reward");
+        for robot in 0..3 {
+            let want: Vec<String> = traces
+                .iter()
+                .flat_map(|r| r.actions.iter())
+                .filter(|(i, _, _)| *i == robot)
+                .map(|(_, t, a)| format!("{t}:{a:?}"))
+                .collect();
+            let got: Vec<String> = ep["actions"][robot]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_str().unwrap().to_string())
+                .collect();
+            assert_eq!(got, want, "trial {trial} robot {robot}: actions");
+            let eta = &traces.last().unwrap().eta[robot];
+            for (k, v) in ep["final_eta"][robot].as_array().unwrap().iter().enumerate() {
+                assert_eq!(v.as_f64().unwrap(), eta[k], "trial {trial} robot {robot} entry {k}");
+            }
+        }
+    }
+    assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}
+
 #[test]
 fn a_robot_with_other_settings_is_refused_by_name() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -942,6 +1089,7 @@ fn a_hello_without_the_runs_secret_is_refused_and_counted() {
             fingerprint: spec.fingerprint(),
             pid: 4242,
             reserved: 0,
+            publisher: [0; 16],
             mac,
         };
         let mut other_key = hello([0; 32]);

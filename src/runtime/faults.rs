@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use rand::Rng;
 
-use super::transport::{Addressee, Fill, Topic, Transport, TransportError};
+use super::transport::{Addressee, Fill, Origin, Topic, Transport, TransportError};
 use crate::rng::{Purpose, stream};
 use crate::wire;
 
@@ -78,7 +78,7 @@ pub struct Faulty<T> {
     /// Delayed blocks with the round at which they are due: a block's round plus
     /// `delay_rounds`, in `u64` so that no round or delay can overflow; one due past
     /// `u32::MAX` is never due and waits for [`Faulty::release_all`].
-    held: Vec<(u64, Vec<u8>)>,
+    held: Vec<(u64, Origin, Vec<u8>)>,
     latest_round: u32,
     stats: FaultStats,
 }
@@ -110,7 +110,7 @@ impl<T: Transport> Faulty<T> {
 
     /// Deliver every block still held back (e.g. once a soak's fault phase is over).
     pub fn release_all(&mut self) -> Vec<Vec<u8>> {
-        self.held.drain(..).map(|(_, b)| b).collect()
+        self.held.drain(..).map(|(_, _, b)| b).collect()
     }
 
     /// The fault decisions for one arrival of a block: (lost, delayed, duplicated).
@@ -155,15 +155,19 @@ impl<T: Transport> Transport for Faulty<T> {
         self.inner.publish_to(topic, to, len, fill)
     }
 
-    fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
-        let mut batch: Vec<(Topic, Vec<u8>)> = Vec::new();
-        let got = self
-            .inner
-            .poll(timeout, &mut |topic, bytes| batch.push((topic, bytes.to_vec())))?;
-        let mut out: Vec<(Topic, Vec<u8>)> = Vec::with_capacity(batch.len());
-        for (topic, bytes) in batch {
+    fn poll_from(
+        &mut self,
+        timeout: Duration,
+        on: &mut dyn FnMut(Topic, Origin, &[u8]),
+    ) -> Result<usize, TransportError> {
+        let mut batch: Vec<(Topic, Origin, Vec<u8>)> = Vec::new();
+        let got = self.inner.poll_from(timeout, &mut |topic, origin, bytes| {
+            batch.push((topic, origin, bytes.to_vec()))
+        })?;
+        let mut out: Vec<(Topic, Origin, Vec<u8>)> = Vec::with_capacity(batch.len());
+        for (topic, origin, bytes) in batch {
             if topic != Topic::Blocks {
-                out.push((topic, bytes));
+                out.push((topic, origin, bytes));
                 continue;
             }
             self.stats.seen += 1;
@@ -174,22 +178,22 @@ impl<T: Transport> Transport for Faulty<T> {
             }
             if duplicated {
                 self.stats.duplicated += 1;
-                out.push((topic, bytes.clone()));
+                out.push((topic, origin, bytes.clone()));
             }
             if delayed {
                 self.stats.delayed += 1;
                 let round = wire::decode(&bytes).map_or(0, |v| v.meta().round);
                 self.held
-                    .push((u64::from(round) + u64::from(self.cfg.delay_rounds), bytes));
+                    .push((u64::from(round) + u64::from(self.cfg.delay_rounds), origin, bytes));
             } else {
-                out.push((topic, bytes));
+                out.push((topic, origin, bytes));
             }
         }
         // Release what is due.
         let latest = self.latest_round;
-        let (due, keep): (Vec<_>, Vec<_>) = self.held.drain(..).partition(|(at, _)| *at <= u64::from(latest));
+        let (due, keep): (Vec<_>, Vec<_>) = self.held.drain(..).partition(|(at, _, _)| *at <= u64::from(latest));
         self.held = keep;
-        out.extend(due.into_iter().map(|(_, b)| (Topic::Blocks, b)));
+        out.extend(due.into_iter().map(|(_, o, b)| (Topic::Blocks, o, b)));
         if self.cfg.reorder && out.len() > 1 {
             self.stats.reordered += 1;
             let mut rng = stream(
@@ -207,14 +211,18 @@ impl<T: Transport> Transport for Faulty<T> {
             }
         }
         let n = out.len();
-        for (topic, bytes) in &out {
-            on(*topic, bytes);
+        for (topic, origin, bytes) in &out {
+            on(*topic, *origin, bytes);
         }
         Ok(if got == 0 { 0 } else { n })
     }
 
     fn fault_stats(&self) -> FaultStats {
         self.stats.clone()
+    }
+
+    fn block_publisher(&self) -> Option<u128> {
+        self.inner.block_publisher()
     }
 }
 

@@ -3,9 +3,16 @@
 //!
 //! - **Services** (all `[u8]` slice payloads, so one service carries a 7-byte and an
 //!   18 kB block alike; samples start 8-aligned): `fedaif/<run>/control/<i>` (world →
-//!   robot i),
-//!   `fedaif/<run>/actions` (robots → world), `fedaif/<run>/blocks` (robots → robots and
-//!   the world). The run identifier keeps two teams on one host apart.
+//!   robot i), `fedaif/<run>/actions` (robots → world), and one block stream per party,
+//!   `fedaif/<run>/blocks/world`, `.../blocks/robot<i>`, `.../blocks/tap<k>`, each read by
+//!   every other party (a tap reads the world's and the robots'). The run identifier
+//!   keeps two teams on one host apart.
+//! - **One publisher per stream**: a block stream admits one publisher, its owner's, so
+//!   no other process can publish on a robot's stream while that robot runs
+//!   ([`TransportError::PublisherTaken`] names the holder). Every received block carries
+//!   its [`Origin`]: the stream's party and the publisher's `UniquePublisherId`, which
+//!   receivers check against the publisher the world admitted (a robot's Hello names
+//!   it; the world's Roster messages announce them).
 //! - **Zero copy**: a message is written once, in place, into a loaned sample, and read in
 //!   place from the received sample.
 //! - **Wake-ups**: every endpoint owns a doorbell event service `fedaif/<run>/bell/<name>`
@@ -21,7 +28,7 @@
 //!   [`SKIP_AFTER`] and delivers to the others: the stalled peer has lost the message
 //!   and repairs it, or rejoins, once it reads again.
 //! - **Sizing** ([`Sizing`]): services are sized for the team (publishers, subscribers,
-//!   nodes), with [`EXTRA_TAPS`] spare subscribers on the block service for observers
+//!   nodes), with [`EXTRA_TAPS`] spare subscribers on every block stream for observers
 //!   such as `scripts/tap.py`; a team's publishers preallocate one fixed segment whose
 //!   samples hold the testbed's largest block (or control message), so the shared memory
 //!   of a team grows as n² (the formula is in `docs/wire-format.md`, "Reading a live
@@ -31,15 +38,16 @@
 
 use std::time::{Duration, Instant};
 
+use iceoryx2::identifiers::UniqueNodeId;
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 
-use super::transport::{Addressee, Fill, Topic, Transport, TransportError};
+use super::transport::{Addressee, Fill, Origin, Topic, Transport, TransportError};
 
 /// The file prefix of every fedaif node and service.
 pub const PREFIX: &[u8] = b"fedaif_";
@@ -63,7 +71,8 @@ pub enum OnFull {
     Skip,
 }
 
-/// Spare subscribers on the block service for observers (taps).
+/// Spare subscribers on every block stream for observers (taps), and the number of
+/// observer streams.
 pub const EXTRA_TAPS: usize = 4;
 
 /// How a team's services and publishers are sized. Every party of a team must use the
@@ -98,8 +107,7 @@ impl Sizing {
         self.team + 2 + EXTRA_TAPS
     }
 
-    /// Subscribers (and publishers) the block service admits: the world, the robots and
-    /// the taps.
+    /// Subscribers every block stream admits: the world, the robots and the taps.
     pub fn block_ports(&self) -> usize {
         self.team + 1 + EXTRA_TAPS
     }
@@ -289,6 +297,16 @@ fn pubsub(
 /// Its samples hold `max_len` bytes (one preallocated segment), or grow from 256 bytes by
 /// powers of two when `None`.
 fn publisher(svc: &Factory, on_full: OnFull, max_len: Option<usize>, stall: &Stall) -> Result<Pub, TransportError> {
+    try_publisher(svc, on_full, max_len, stall).map_err(io("creating a publisher"))
+}
+
+/// [`publisher`], with iceoryx2's own error.
+fn try_publisher(
+    svc: &Factory,
+    on_full: OnFull,
+    max_len: Option<usize>,
+    stall: &Stall,
+) -> Result<Pub, PublisherCreateError> {
     let stall = stall.clone();
     let (len, strategy) = match max_len {
         Some(len) => (len.max(8), AllocationStrategy::Static),
@@ -309,7 +327,70 @@ fn publisher(svc: &Factory, on_full: OnFull, max_len: Option<usize>, stall: &Sta
             _ => BackpressureAction::Retry,
         })
         .create()
-        .map_err(io("creating a publisher"))
+}
+
+/// The one publisher of `party`'s block stream. If another port holds the stream's only
+/// slot, it is either a dead predecessor (a restarted robot: removed with the dead nodes,
+/// then the slot is free) or a live process, which is named in the error after
+/// [`PUBLISHER_SLOT_WAIT`]: no second publisher can speak for a party.
+fn block_publisher(
+    svc: &Factory,
+    party: Party,
+    on_full: OnFull,
+    max_len: Option<usize>,
+    stall: &Stall,
+) -> Result<Pub, TransportError> {
+    let deadline = Instant::now() + PUBLISHER_SLOT_WAIT;
+    loop {
+        match try_publisher(svc, on_full, max_len, stall) {
+            Ok(p) => return Ok(p),
+            Err(PublisherCreateError::ExceedsMaxSupportedPublishers) if Instant::now() < deadline => {
+                // Another process cleaning the same dead node at once is harmless here:
+                // an already-cleaned node is skipped.
+                let _ = cleanup_dead_nodes();
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {
+                let mut holders = Vec::new();
+                svc.dynamic_config().list_publishers(|d| {
+                    holders.push(d.node_id);
+                    CallbackProgression::Continue
+                });
+                let holder = holders
+                    .first()
+                    .and_then(node_label)
+                    .unwrap_or_else(|| "a process that is no longer alive".into());
+                return Err(TransportError::PublisherTaken {
+                    service: svc.name().as_str().to_string(),
+                    party: match party {
+                        Party::World => "the world".into(),
+                        Party::Robot(i) => format!("robot {i}"),
+                        Party::Tap(k) => format!("tap {k}"),
+                    },
+                    holder,
+                });
+            }
+            Err(e) => return Err(io("creating a publisher")(e)),
+        }
+    }
+}
+
+/// `node "<name>" (pid <pid>)` of the live node `id`, if there is one.
+fn node_label(id: &UniqueNodeId) -> Option<String> {
+    let mut node = None;
+    let _ = Node::<ipc::Service>::list(&config(), |state| {
+        if let NodeState::Alive(view) = &state {
+            if view.id() == id {
+                node = view
+                    .details()
+                    .as_ref()
+                    .map(|d| format!("node \"{}\" (pid {})", d.name().as_str(), d.process_id().value()));
+                return CallbackProgression::Stop;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    node
 }
 
 /// Open (or create) the doorbell event service `fedaif/<run>/bell/<who>`.
@@ -330,62 +411,88 @@ fn bell(
         .map_err(io("opening a doorbell service"))
 }
 
-/// The publishers and subscribers of an endpoint of `role`.
-#[allow(clippy::type_complexity)]
-fn ports(
-    role: Role,
-    control: &[Factory],
-    actions: &Factory,
-    blocks: &Factory,
-    on_full: OnFull,
-    sizing: Sizing,
-    stall: &Stall,
-) -> Result<(Vec<(Topic, Pub)>, Vec<(Topic, Sub)>), TransportError> {
-    let block_publisher = |svc: &Factory| publisher(svc, on_full, sizing.max_block, stall);
-    let control_publisher = |svc: &Factory| publisher(svc, on_full, sizing.max_control, stall);
-    // Subscribers carry the endpoint's name, so that a publisher that finds one stalled
-    // can say whose it is.
-    let port = PortName::new(&role.bell()).map_err(io("port name"))?;
-    let subscriber = |svc: &Factory| {
-        svc.subscriber_builder()
-            .name(&port)
-            .create()
-            .map_err(io("creating a subscriber"))
-    };
-    Ok(match role {
-        // The world publishes blocks too: answers to repair requests from its archive.
-        Role::World => (
-            vec![(Topic::Blocks, block_publisher(blocks)?)],
-            vec![
-                (Topic::Actions, subscriber(actions)?),
-                (Topic::Blocks, subscriber(blocks)?),
-            ],
-        ),
-        Role::Robot(_) => (
-            vec![
-                (Topic::Actions, control_publisher(actions)?),
-                (Topic::Blocks, block_publisher(blocks)?),
-            ],
-            vec![
-                (Topic::Control, subscriber(&control[0])?),
-                (Topic::Blocks, subscriber(blocks)?),
-            ],
-        ),
-        Role::Tap(_) => (
-            vec![(Topic::Blocks, block_publisher(blocks)?)],
-            vec![(Topic::Blocks, subscriber(blocks)?)],
-        ),
-    })
+/// A stream an endpoint subscribes to: what it carries and whose it is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stream {
+    /// The world's control stream to this robot.
+    Control,
+    /// The robots' actions to the world.
+    Actions,
+    /// A party's block stream.
+    Blocks(Party),
+}
+
+/// Whose block stream: every party publishes its blocks on a service of its own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Party {
+    World,
+    Robot(usize),
+    Tap(usize),
+}
+
+impl Party {
+    /// The service name's last part: `world`, `robot<i>`, `tap<k>`.
+    fn stream(self) -> String {
+        match self {
+            Party::World => "blocks/world".into(),
+            Party::Robot(i) => format!("blocks/robot{i}"),
+            Party::Tap(k) => format!("blocks/tap{k}"),
+        }
+    }
+
+    fn of(role: Role) -> Self {
+        match role {
+            Role::World => Party::World,
+            Role::Robot(i) => Party::Robot(i),
+            Role::Tap(k) => Party::Tap(k),
+        }
+    }
+}
+
+impl Stream {
+    fn topic(self) -> Topic {
+        match self {
+            Stream::Control => Topic::Control,
+            Stream::Actions => Topic::Actions,
+            Stream::Blocks(_) => Topic::Blocks,
+        }
+    }
+
+    /// The origin of a sample of this stream from publisher `id`.
+    fn origin(self, id: u128) -> Origin {
+        match self {
+            Stream::Control | Stream::Actions => Origin::Unchecked,
+            Stream::Blocks(Party::World) => Origin::World(id),
+            Stream::Blocks(Party::Robot(i)) => Origin::Robot(i, id),
+            Stream::Blocks(Party::Tap(k)) => Origin::Observer(k, id),
+        }
+    }
+}
+
+/// The block streams endpoint `role` reads: every party's but its own (a tap reads the
+/// world's and the robots').
+fn block_sources(role: Role, team: usize) -> Vec<Party> {
+    let me = Party::of(role);
+    let mut parties: Vec<Party> = std::iter::once(Party::World)
+        .chain((0..team).map(Party::Robot))
+        .collect();
+    if !matches!(role, Role::Tap(_)) {
+        parties.extend((0..EXTRA_TAPS).map(Party::Tap));
+    }
+    parties.retain(|p| *p != me);
+    parties
 }
 
 /// One endpoint (the world or a robot) of a team over iceoryx2.
 pub struct Iox2 {
     node: Node<ipc::Service>,
     services: Vec<(Topic, Factory)>,
+    /// The service of this endpoint's own block stream.
+    own_blocks: Factory,
     publishers: Vec<(Topic, Pub)>,
     /// The world's: one control publisher per robot, index i for robot i.
     control_publishers: Vec<Pub>,
-    subscribers: Vec<(Topic, Sub)>,
+    subscribers: Vec<(Stream, Sub)>,
     listener: Listener<ipc::Service>,
     /// Doorbells: index 0 the world's, index 1 + i robot i's.
     bells: Vec<Notifier<ipc::Service>>,
@@ -394,8 +501,6 @@ pub struct Iox2 {
     spin: Option<Duration>,
     /// This endpoint's own doorbell (index into `bells`), which it never rings.
     own_bell: Option<usize>,
-    /// Ids of this endpoint's publishers, whose samples it skips on receipt.
-    own_publishers: Vec<iceoryx2::identifiers::UniquePublisherId>,
     /// The subscriber port whose full buffer last made a publish fail.
     stall: Stall,
 }
@@ -405,6 +510,10 @@ impl std::fmt::Debug for Iox2 {
         f.debug_struct("Iox2").field("team", &self.team).finish_non_exhaustive()
     }
 }
+
+/// How long a robot whose block service still has a publisher waits for it to go (a
+/// dead predecessor being cleaned up) before it reports who holds it.
+pub const PUBLISHER_SLOT_WAIT: Duration = Duration::from_secs(2);
 
 impl Iox2 {
     /// Open the endpoint of `role` in the team `run` of `team` robots: create or open the
@@ -450,20 +559,44 @@ impl Iox2 {
             Role::Tap(_) => Vec::new(),
         };
         let actions = service("actions", team, 1 + EXTRA_TAPS)?;
-        let blocks = service("blocks", sizing.block_ports(), sizing.block_ports())?;
+        // One block stream per party, with room for one publisher: its owner's.
+        let block_service = |p: Party| service(&p.stream(), 1, sizing.block_ports());
+        let me = Party::of(role);
+        let own_blocks = block_service(me)?;
+        let sources: Vec<(Party, Factory)> = block_sources(role, team)
+            .into_iter()
+            .map(|p| Ok((p, block_service(p)?)))
+            .collect::<Result<_, TransportError>>()?;
         let stall = Stall::default();
-        let (publishers, subscribers) = ports(role, &control, &actions, &blocks, on_full, sizing, &stall)?;
-        let publisher = |svc: &Factory| publisher(svc, on_full, sizing.max_control, &stall);
+        let block_publisher = block_publisher(&own_blocks, me, on_full, sizing.max_block, &stall)?;
+        let control_publisher = |svc: &Factory| publisher(svc, on_full, sizing.max_control, &stall);
+        // Subscribers carry the endpoint's name, so that a publisher that finds one stalled
+        // can say whose it is.
+        let port = PortName::new(&role.bell()).map_err(io("port name"))?;
+        let subscriber = |svc: &Factory| {
+            svc.subscriber_builder()
+                .name(&port)
+                .create()
+                .map_err(io("creating a subscriber"))
+        };
+        let mut publishers = vec![(Topic::Blocks, block_publisher)];
+        let mut subscribers = Vec::new();
+        match role {
+            Role::World => subscribers.push((Stream::Actions, subscriber(&actions)?)),
+            Role::Robot(_) => {
+                publishers.push((Topic::Actions, control_publisher(&actions)?));
+                subscribers.push((Stream::Control, subscriber(&control[0])?));
+            }
+            Role::Tap(_) => {}
+        }
+        for (p, svc) in &sources {
+            subscribers.push((Stream::Blocks(*p), subscriber(svc)?));
+        }
         let bell_service = |who: &str| bell(&node, run, who, team, nodes);
         let control_publishers = match role {
-            Role::World => control.iter().map(publisher).collect::<Result<Vec<_>, _>>()?,
+            Role::World => control.iter().map(control_publisher).collect::<Result<Vec<_>, _>>()?,
             _ => Vec::new(),
         };
-        let own_publishers = publishers
-            .iter()
-            .map(|(_, p)| p.id())
-            .chain(control_publishers.iter().map(|p| p.id()))
-            .collect();
         let listener = bell_service(&role.bell())?
             .listener_builder()
             .create()
@@ -482,8 +615,10 @@ impl Iox2 {
             services: control
                 .into_iter()
                 .map(|c| (Topic::Control, c))
-                .chain([(Topic::Actions, actions), (Topic::Blocks, blocks)])
+                .chain([(Topic::Actions, actions)])
+                .chain(sources.into_iter().map(|(_, f)| (Topic::Blocks, f)))
                 .collect(),
+            own_blocks,
             publishers,
             control_publishers,
             subscribers,
@@ -496,7 +631,6 @@ impl Iox2 {
                 Role::Robot(i) => Some(1 + i),
                 Role::Tap(_) => None,
             },
-            own_publishers,
             stall,
         })
     }
@@ -516,8 +650,13 @@ impl Iox2 {
     }
 
     /// Number of subscribers currently connected to `topic`'s service (dead nodes count
-    /// until they are cleaned up); for the world's per-robot control streams, the sum.
+    /// until they are cleaned up); for the world's per-robot control streams, the sum. On
+    /// [`Topic::Blocks`], the readers of this endpoint's block stream, and this endpoint
+    /// itself (every party reads every other's): the parties of the team that read blocks.
     pub fn subscriber_count(&self, topic: Topic) -> usize {
+        if topic == Topic::Blocks {
+            return self.own_blocks.dynamic_config().number_of_subscribers() + 1;
+        }
         self.services
             .iter()
             .filter(|(t, _)| *t == topic)
@@ -525,15 +664,11 @@ impl Iox2 {
             .sum()
     }
 
-    fn drain(&mut self, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
+    fn drain(&mut self, on: &mut dyn FnMut(Topic, Origin, &[u8])) -> Result<usize, TransportError> {
         let mut n = 0;
-        for (topic, sub) in &self.subscribers {
+        for (stream, sub) in &self.subscribers {
             while let Some(sample) = sub.receive().map_err(io("receiving a sample"))? {
-                // An endpoint never receives its own messages.
-                if self.own_publishers.contains(&sample.origin()) {
-                    continue;
-                }
-                on(*topic, sample.payload());
+                on(stream.topic(), stream.origin(sample.origin().value()), sample.payload());
                 n += 1;
             }
         }
@@ -587,7 +722,7 @@ impl Iox2 {
     /// Who holds the subscriber port `port` of one of this endpoint's services.
     fn stalled(&self, port: u128) -> TransportError {
         let mut found = None;
-        for (_, svc) in &self.services {
+        for svc in self.services.iter().map(|(_, f)| f).chain([&self.own_blocks]) {
             svc.dynamic_config().list_subscribers(|d| {
                 if d.subscriber_id.value() == port {
                     found = Some((
@@ -609,19 +744,7 @@ impl Iox2 {
                 subscriber: format!("subscriber port {port:#x}, which has since left"),
             };
         };
-        let mut node = None;
-        let _ = Node::<ipc::Service>::list(&config(), |state| {
-            if let NodeState::Alive(view) = &state {
-                if *view.id() == node_id {
-                    node = view
-                        .details()
-                        .as_ref()
-                        .map(|d| format!("node \"{}\" (pid {})", d.name().as_str(), d.process_id().value()));
-                    return CallbackProgression::Stop;
-                }
-            }
-            CallbackProgression::Continue
-        });
+        let node = node_label(&node_id);
         let port_name = if name.is_empty() {
             "an unnamed subscriber (not a fedaif endpoint: an observer such as scripts/tap.py)".to_string()
         } else {
@@ -682,6 +805,13 @@ impl Iox2 {
 }
 
 impl Transport for Iox2 {
+    fn block_publisher(&self) -> Option<u128> {
+        self.publishers
+            .iter()
+            .find(|(t, _)| *t == Topic::Blocks)
+            .map(|(_, p)| p.id().value())
+    }
+
     fn publish(&mut self, topic: Topic, len: usize, fill: &mut Fill<'_>) -> Result<(), TransportError> {
         self.send(topic, len, fill, |_| true)
     }
@@ -708,7 +838,11 @@ impl Transport for Iox2 {
         })
     }
 
-    fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
+    fn poll_from(
+        &mut self,
+        timeout: Duration,
+        on: &mut dyn FnMut(Topic, Origin, &[u8]),
+    ) -> Result<usize, TransportError> {
         self.check_signal()?;
         let start = Instant::now();
         let deadline = start + timeout;
@@ -798,7 +932,8 @@ mod tests {
                 b.fill(0);
                 Ok(())
             });
-            // The robot reads its own subscriber, so only the tap's buffer fills.
+            // The robot's subscribers (of the world's, the taps') stay empty: only the
+            // tap's buffer of the robot's stream fills.
             robot.poll(Duration::ZERO, &mut |_, _| {}).expect("poll");
             match r {
                 Ok(()) => sent += 1,
@@ -809,7 +944,7 @@ mod tests {
         assert_eq!(sent, BUFFER, "the tap's buffer holds {BUFFER}");
         match &err {
             TransportError::Stalled { service, subscriber } => {
-                assert_eq!(service, &format!("fedaif/{run}/blocks"));
+                assert_eq!(service, &format!("fedaif/{run}/blocks/robot0"));
                 assert!(subscriber.contains("\"tap2\""), "{subscriber}");
                 let pid = format!("pid {}", std::process::id());
                 assert!(
@@ -820,5 +955,86 @@ mod tests {
             other => panic!("not a stall: {other}"),
         }
         assert!(err.to_string().contains("stopped reading"), "{err}");
+    }
+
+    /// A party's block stream has room for one publisher: a second endpoint of robot 0
+    /// is refused, naming the process that holds the stream; once that one has gone,
+    /// the stream is free again.
+    #[test]
+    fn a_second_publisher_for_a_robots_stream_cannot_be_created() {
+        let run = format!("second{}", std::process::id());
+        let first = Iox2::open(&run, Role::Robot(0), 2).expect("robot 0 opens");
+        let err = Iox2::open(&run, Role::Robot(0), 2).expect_err("a second robot 0 must be refused");
+        match &err {
+            TransportError::PublisherTaken { service, party, holder } => {
+                assert_eq!(service, &format!("fedaif/{run}/blocks/robot0"));
+                assert_eq!(party, "robot 0");
+                let pid = format!("pid {}", std::process::id());
+                assert!(
+                    holder.contains(&format!("fedaif-robot0-{run}")) && holder.contains(&pid),
+                    "{holder}"
+                );
+            }
+            other => panic!("not refused for the publisher: {other}"),
+        }
+        drop(first);
+        Iox2::open(&run, Role::Robot(0), 2).expect("the stream is free once its publisher has gone");
+    }
+
+    /// Every block arrives with its stream and its publisher's id: a robot's as
+    /// `Origin::Robot` with the id that robot reports for its Hello, a tap's as
+    /// `Origin::Observer`, and the world's as `Origin::World`.
+    #[test]
+    fn blocks_arrive_with_their_stream_and_publisher() {
+        let run = format!("origin{}", std::process::id());
+        let mut world = Iox2::open(&run, Role::World, 1).expect("the world opens");
+        let mut robot = Iox2::open(&run, Role::Robot(0), 1).expect("robot 0 opens");
+        let mut tap = Iox2::open(&run, Role::Tap(1), 1).expect("a tap opens");
+        let ids = [&world, &robot, &tap].map(|t| t.block_publisher().expect("an id"));
+        assert!(ids[0] != ids[1] && ids[1] != ids[2] && ids[0] != ids[2], "{ids:?}");
+        let send = |t: &mut Iox2, byte: u8| {
+            t.publish(Topic::Blocks, 8, &mut |b: &mut [u8]| {
+                b.fill(byte);
+                Ok(())
+            })
+            .expect("publish")
+        };
+        send(&mut robot, 1);
+        send(&mut tap, 2);
+        send(&mut world, 3);
+        let collect = |t: &mut Iox2, want: usize| {
+            let mut got = Vec::new();
+            let deadline = Instant::now() + Duration::from_secs(5);
+            while got.len() < want && Instant::now() < deadline {
+                t.poll_from(Duration::from_millis(20), &mut |topic, origin, b| {
+                    got.push((topic, origin, b[0]))
+                })
+                .expect("poll");
+            }
+            got.sort_by_key(|g| g.2);
+            got
+        };
+        assert_eq!(
+            collect(&mut world, 2),
+            vec![
+                (Topic::Blocks, Origin::Robot(0, ids[1]), 1),
+                (Topic::Blocks, Origin::Observer(1, ids[2]), 2)
+            ]
+        );
+        assert_eq!(
+            collect(&mut robot, 2),
+            vec![
+                (Topic::Blocks, Origin::Observer(1, ids[2]), 2),
+                (Topic::Blocks, Origin::World(ids[0]), 3)
+            ]
+        );
+        // A tap reads the world's and the robots' streams, not the other taps'.
+        assert_eq!(
+            collect(&mut tap, 2),
+            vec![
+                (Topic::Blocks, Origin::Robot(0, ids[1]), 1),
+                (Topic::Blocks, Origin::World(ids[0]), 3)
+            ]
+        );
     }
 }

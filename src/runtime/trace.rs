@@ -34,7 +34,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use super::protocol::monotonic_ns;
-use super::transport::{Addressee, Fill, Topic, Transport, TransportError};
+use super::transport::{Addressee, Fill, Origin, Topic, Transport, TransportError};
 
 /// Whether any thread of this process records (the fast path of every call).
 static ON: AtomicBool = AtomicBool::new(false);
@@ -374,15 +374,23 @@ impl Transport for Traced<'_> {
         self.send(topic, Some(to), len, fill)
     }
 
-    fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
-        self.0.poll(timeout, &mut |topic, bytes| {
+    fn poll_from(
+        &mut self,
+        timeout: Duration,
+        on: &mut dyn FnMut(Topic, Origin, &[u8]),
+    ) -> Result<usize, TransportError> {
+        self.0.poll_from(timeout, &mut |topic, origin, bytes| {
             match key(topic, bytes) {
                 Some(k) => message("B", "receive", &k),
                 None => begin("receive", None),
             }
-            on(topic, bytes);
+            on(topic, origin, bytes);
             end();
         })
+    }
+
+    fn block_publisher(&self) -> Option<u128> {
+        self.0.block_publisher()
     }
 
     fn fault_stats(&self) -> super::faults::FaultStats {

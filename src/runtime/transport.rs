@@ -55,6 +55,19 @@ pub enum TransportError {
         /// Who: the subscriber's port name and its node (name and pid), as far as known.
         subscriber: String,
     },
+    /// A party's block stream admits one publisher, and another process holds it.
+    #[error(
+        "{service} (the block stream of {party}) already has its one publisher, held by {holder}: \
+         another process speaks for {party} (stop it, or give this team another run id)"
+    )]
+    PublisherTaken {
+        /// The service.
+        service: String,
+        /// Whose stream it is.
+        party: String,
+        /// Who holds it (node name and pid), as far as known.
+        holder: String,
+    },
     /// This endpoint does not publish on the topic.
     #[error("this endpoint does not publish on {0:?}")]
     NotPublisher(Topic),
@@ -89,6 +102,25 @@ pub enum Addressee {
     Robot(usize),
 }
 
+/// Where a received message came from, as far as the transport can tell. iceoryx2 gives
+/// every party a stream of its own that admits one publisher, and names the publisher of
+/// every sample by an id no other process can take ([`Origin::World`], [`Origin::Robot`],
+/// [`Origin::Observer`]); a receiver accepts a block only from the publisher the world
+/// admitted for its stream. The in-process and Zenoh transports tell no publishers apart
+/// ([`Origin::Unchecked`]: in-process parties are one program, Zenoh's are as trusted as
+/// its network configuration makes them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Origin {
+    /// The transport cannot tell publishers apart: the message is taken on its content.
+    Unchecked,
+    /// On the world's stream, from the publisher with this id.
+    World(u128),
+    /// On robot `.0`'s stream, from the publisher with this id.
+    Robot(usize, u128),
+    /// On observer `.0`'s stream (a tap, which may publish but is never admitted).
+    Observer(usize, u128),
+}
+
 /// One endpoint of a team's transport.
 pub trait Transport {
     /// Publish a message of `len` bytes on `topic`; `fill` writes it in place (every
@@ -115,8 +147,24 @@ pub trait Transport {
     }
 
     /// Wait up to `timeout` for messages on the endpoint's topics and hand each to `on`
-    /// (borrowed, valid only during the call). Returns the number delivered.
-    fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError>;
+    /// (borrowed, valid only during the call) with where it came from. Returns the number
+    /// delivered.
+    fn poll_from(
+        &mut self,
+        timeout: Duration,
+        on: &mut dyn FnMut(Topic, Origin, &[u8]),
+    ) -> Result<usize, TransportError>;
+
+    /// [`Transport::poll_from`] for a receiver that does not look at origins.
+    fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
+        self.poll_from(timeout, &mut |topic, _, bytes| on(topic, bytes))
+    }
+
+    /// The id of this endpoint's block publisher, which the world admits (from a robot's
+    /// Hello) and announces to the team; `None` where the transport has no such ids.
+    fn block_publisher(&self) -> Option<u128> {
+        None
+    }
 
     /// What a fault injector wrapped around this endpoint did (none by default).
     fn fault_stats(&self) -> super::faults::FaultStats {
@@ -202,17 +250,21 @@ impl Transport for InProc {
         self.deliver(topic, only, len, fill)
     }
 
-    fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
+    fn poll_from(
+        &mut self,
+        timeout: Duration,
+        on: &mut dyn FnMut(Topic, Origin, &[u8]),
+    ) -> Result<usize, TransportError> {
         let deadline = Instant::now() + timeout;
         let first = match self.rx.recv_deadline(deadline) {
             Ok(m) => m,
             Err(crossbeam_channel::RecvTimeoutError::Timeout) => return Ok(0),
             Err(crossbeam_channel::RecvTimeoutError::Disconnected) => return Err(TransportError::Closed),
         };
-        on(first.0, &first.1);
+        on(first.0, Origin::Unchecked, &first.1);
         let mut n = 1;
         while let Ok((topic, msg)) = self.rx.try_recv() {
-            on(topic, &msg);
+            on(topic, Origin::Unchecked, &msg);
             n += 1;
         }
         Ok(n)

@@ -53,7 +53,7 @@ use ::zenoh::sample::Locality;
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TryRecvError, bounded};
 
 use super::iox2::{Role, install_stop_flag, stop_requested};
-use super::transport::{Addressee, Fill, Topic, Transport, TransportError};
+use super::transport::{Addressee, Fill, Origin, Topic, Transport, TransportError};
 
 /// Messages an endpoint's receive channel holds before Zenoh waits for the reader. A
 /// strict team never has more than a few rounds' messages in flight (a robot publishes at
@@ -459,7 +459,12 @@ impl Transport for Zenoh {
         Ok(())
     }
 
-    fn poll(&mut self, timeout: Duration, on: &mut dyn FnMut(Topic, &[u8])) -> Result<usize, TransportError> {
+    fn poll_from(
+        &mut self,
+        timeout: Duration,
+        on: &mut dyn FnMut(Topic, Origin, &[u8]),
+    ) -> Result<usize, TransportError> {
+        let on = &mut |topic: Topic, bytes: &[u8]| on(topic, Origin::Unchecked, bytes);
         let check = || {
             if stop_requested() {
                 Err(TransportError::Interrupted)

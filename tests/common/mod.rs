@@ -152,12 +152,12 @@ impl fedaif::runtime::Transport for Hooked {
         })
     }
 
-    fn poll(
+    fn poll_from(
         &mut self,
         timeout: Duration,
-        on: &mut dyn FnMut(fedaif::runtime::Topic, &[u8]),
+        on: &mut dyn FnMut(fedaif::runtime::Topic, fedaif::runtime::transport::Origin, &[u8]),
     ) -> Result<usize, fedaif::runtime::TransportError> {
-        self.inner.poll(timeout, on)
+        self.inner.poll_from(timeout, on)
     }
 }
 

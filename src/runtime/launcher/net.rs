@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use super::super::faults::FaultStats;
 use super::super::iox2::{Iox2, OnFull, Role, Sizing};
-use super::super::transport::{Addressee, Fill, Topic, Transport, TransportError};
+use super::super::transport::{Addressee, Fill, Origin, Topic, Transport, TransportError};
 use super::error::{LaunchError, Result};
 
 /// The transports on the command line.
@@ -189,6 +189,14 @@ impl Endpoint {
             Self::Zenoh(t) => t.as_mut(),
         }
     }
+
+    fn inner_ref(&self) -> &dyn Transport {
+        match self {
+            Self::Iox2(t) => t.as_ref(),
+            #[cfg(feature = "zenoh")]
+            Self::Zenoh(t) => t.as_ref(),
+        }
+    }
 }
 
 impl Transport for Endpoint {
@@ -206,12 +214,16 @@ impl Transport for Endpoint {
         self.inner().publish_to(topic, to, len, fill)
     }
 
-    fn poll(
+    fn poll_from(
         &mut self,
         timeout: Duration,
-        on: &mut dyn FnMut(Topic, &[u8]),
+        on: &mut dyn FnMut(Topic, Origin, &[u8]),
     ) -> std::result::Result<usize, TransportError> {
-        self.inner().poll(timeout, on)
+        self.inner().poll_from(timeout, on)
+    }
+
+    fn block_publisher(&self) -> Option<u128> {
+        self.inner_ref().block_publisher()
     }
 
     fn fault_stats(&self) -> FaultStats {

@@ -123,6 +123,15 @@ pub fn print_report<T: Testbed>(
         "  rejected: {} blocks, {} control messages (dropped unread), {} Hellos without the run's secret (nobody admitted)",
         r.rejected_blocks, r.rejected_control, r.unauthenticated_hellos
     )?;
+    let forged = &r.resilience.per_robot;
+    if forged.iter().any(|c| c.forged > 0) {
+        let each: Vec<String> = forged.iter().map(|c| c.forged.to_string()).collect();
+        writeln!(
+            out,
+            "  blocks the robots refused for their publisher (an observer's stream or a port not admitted): {} (robot by robot)",
+            each.join(", ")
+        )?;
+    }
     let failed = soak_failures(spec, r);
     if failed.is_empty() {
         let what = if spec.arm().fusion == Some(crate::fusion::FusionRule::Exact) {
@@ -289,8 +298,9 @@ pub(super) fn write_json<T: Testbed>(path: &Path, spec: &TeamSpec<T>, r: &WorldR
                 "requests": r.resilience.robots.requests, "retransmitted": r.resilience.robots.retransmitted,
                 "skipped": r.resilience.robots.skipped, "late_after_skip": r.resilience.robots.late_after_skip, "improper": r.resilience.robots.improper,
                 "dropped": r.resilience.robots.dropped, "delayed": r.resilience.robots.delayed,
-                "duplicated": r.resilience.robots.duplicated,
+                "duplicated": r.resilience.robots.duplicated, "forged": r.resilience.robots.forged,
             },
+            "forged_by_robot": r.resilience.per_robot.iter().map(|c| c.forged).collect::<Vec<_>>(),
         },
         "failures": soak_failures(spec, r),
         "elapsed_s": r.elapsed.as_secs_f64(),

@@ -5,16 +5,17 @@
 //!
 //! | kind | body |
 //! |---|---|
-//! | Hello | `nonce u64`, `fingerprint u64` (of the team specification), `pid u32`, `0u32`, `mac [u8; 32]` (keyed hash under the run's secret) |
+//! | Hello | `nonce u64`, `fingerprint u64` (of the team specification), `pid u32`, `0u32`, `publisher [u8; 16]` (the id of the robot's block publisher, `u128`; zero where the transport has none), `mac [u8; 32]` (keyed hash under the run's secret) |
 //! | Start | `rejoin u8` (0/1), `0u8`, `state_len u16`, the robot's state |
 //! | RoundStart | `t u32` (first step), `order_len u16`, `state_len u16`, the state, then `order_len` robot ids `u16` (distinct, on the team) |
 //! | Act | `t u32`, `len u16`, `0u16`, the action |
 //! | Step | `t u32`, `len u16`, `0u16`, `reward f64` (finite), the observation |
 //! | RoundDone | `t_recv_ns u64`, `t_send_ns u64`, `fuse_ns u64`, then a report |
 //! | Shutdown | `last u8` (0/1), seven zero bytes |
-//! | Bye | a report: [`RobotCounters`] (14 × `u64`), `held u64`, `digest u64` |
+//! | Bye | a report: [`RobotCounters`] (16 × `u64`), `held u64`, `digest u64` |
 //! | Ready | empty |
 //! | Manifest | `replay u8` (0/1), `0u8`, `len u16` (= ⌈n/8⌉), a bitmap of the robots seen (bit `r % 8` of byte `r / 8`; no bit at or past n) |
+//! | Roster | `len u16` (= n + 1), `0u16`, `0u32`, then `len` publisher ids `[u8; 16]` (`u128`): the world's block publisher, then robot 0's to robot n − 1's as the world admitted them; zero: none admitted |
 
 use bytemuck::{Pod, Zeroable};
 
@@ -57,13 +58,16 @@ pub struct RobotCounters {
     pub delayed: u64,
     /// Fault injector: extra copies delivered.
     pub duplicated: u64,
+    /// Blocks refused for their publisher: from an observer's stream, or from a port
+    /// the world did not admit for the stream's party (none changed the belief).
+    pub forged: u64,
 }
 
 impl RobotCounters {
     /// Add `other` counter by counter.
     pub fn add(&mut self, other: &Self) {
-        let a: &mut [u64; 15] = bytemuck::cast_mut(self);
-        let b: &[u64; 15] = bytemuck::cast_ref(other);
+        let a: &mut [u64; 16] = bytemuck::cast_mut(self);
+        let b: &[u64; 16] = bytemuck::cast_ref(other);
         for (x, y) in a.iter_mut().zip(b) {
             *x = x.saturating_add(*y);
         }
@@ -95,6 +99,9 @@ pub struct Hello {
     pub pid: u32,
     /// Zero.
     pub reserved: u32,
+    /// The id of the robot's block publisher (little-endian `u128`; zero where the
+    /// transport has none): the world admits this port, and no other, for the robot.
+    pub publisher: [u8; 16],
     /// Keyed BLAKE3 hash, under the run's secret, of the robot id and the fields above
     /// ([`crate::runtime::secret::RunSecret::sign_hello`]): the world admits no Hello
     /// without it.
@@ -156,6 +163,14 @@ pub struct Manifest {
     pub seen: Vec<bool>,
 }
 
+/// The block publishers the world admitted: `ids[0]` the world's, `ids[1 + i]` robot
+/// i's (`None`: none admitted).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Roster {
+    /// The ids, world first.
+    pub ids: Vec<Option<u128>>,
+}
+
 /// The body of a control message.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Body<T: Testbed> {
@@ -187,6 +202,8 @@ pub enum Body<T: Testbed> {
     Ready,
     /// See [`Kind::Manifest`].
     Manifest(Manifest),
+    /// See [`Kind::Roster`].
+    Roster(Roster),
 }
 
 fn exact(b: &[u8], expected: usize) -> Result<(), ControlError> {
@@ -268,6 +285,7 @@ impl<T: Testbed> Body<T> {
             Self::Bye(_) => Kind::Bye,
             Self::Ready => Kind::Ready,
             Self::Manifest(_) => Kind::Manifest,
+            Self::Roster(_) => Kind::Roster,
         }
     }
 
@@ -283,6 +301,7 @@ impl<T: Testbed> Body<T> {
             8,
             std::mem::size_of::<Report>(),
             4 + team.div_ceil(8),
+            8 + 16 * (team + 1),
         ];
         fixed.into_iter().max().unwrap_or(0)
     }
@@ -332,6 +351,13 @@ impl<T: Testbed> Body<T> {
                     map[r / 8] |= 1 << (r % 8);
                 }
                 out.extend_from_slice(&map);
+            }
+            Self::Roster(r) => {
+                out.extend_from_slice(&(r.ids.len() as u16).to_le_bytes());
+                out.extend_from_slice(&[0; 6]);
+                for id in &r.ids {
+                    out.extend_from_slice(&id.unwrap_or(0).to_le_bytes());
+                }
             }
         }
     }
@@ -402,6 +428,23 @@ impl<T: Testbed> Body<T> {
                 Self::Ready
             }
             Kind::Manifest => Self::Manifest(decode_manifest(team, b)?),
+            Kind::Roster => {
+                at_least(b, 8)?;
+                zero(&b[2..8], "Roster padding")?;
+                let len = usize::from(u16_at(b, 0));
+                if len != usize::from(team) + 1 {
+                    return Err(ControlError::Roster(team));
+                }
+                exact(b, 8 + 16 * len)?;
+                let ids = b[8..]
+                    .chunks_exact(16)
+                    .map(|c| {
+                        let id = u128::from_le_bytes(c.try_into().expect("sixteen bytes"));
+                        (id != 0).then_some(id)
+                    })
+                    .collect();
+                Self::Roster(Roster { ids })
+            }
         })
     }
 }

@@ -9,7 +9,7 @@
 //! | off | size | field | meaning |
 //! |---:|---:|---|---|
 //! | 0 | 4 | magic | `b"FAIC"` |
-//! | 4 | 2 | version | 2 |
+//! | 4 | 2 | version | 3 |
 //! | 6 | 1 | kind | [`Kind`] code |
 //! | 7 | 1 | reserved | 0 |
 //! | 8 | 2 | robot | the sender (robot → world) or the addressee (world → robot) |
@@ -23,7 +23,7 @@
 
 mod body;
 
-pub use body::{Body, Hello, Manifest, Report, RobotCounters, RoundDone, RoundStart, Start, Step};
+pub use body::{Body, Hello, Manifest, Report, RobotCounters, Roster, RoundDone, RoundStart, Start, Step};
 
 use bytemuck::{Pod, Zeroable};
 use thiserror::Error;
@@ -33,7 +33,7 @@ use crate::testbed::CodecError;
 /// The magic of a control message.
 pub const CONTROL_MAGIC: [u8; 4] = *b"FAIC";
 /// The control protocol version.
-pub const CONTROL_VERSION: u16 = 2;
+pub const CONTROL_VERSION: u16 = 3;
 /// Length of the header.
 pub const HEADER_LEN: usize = 16;
 
@@ -61,6 +61,9 @@ pub enum Kind {
     Ready = 9,
     /// World → robot: the robots whose realized message of `round` the world saw.
     Manifest = 10,
+    /// World → robot: the block publishers it admitted (before every Start, and to the
+    /// team whenever a robot rejoins).
+    Roster = 11,
 }
 
 impl Kind {
@@ -77,6 +80,7 @@ impl Kind {
             8 => Self::Bye,
             9 => Self::Ready,
             10 => Self::Manifest,
+            11 => Self::Roster,
             _ => return None,
         })
     }
@@ -143,6 +147,9 @@ pub enum ControlError {
     /// A manifest names a robot that is not on the team.
     #[error("manifest names robots outside a team of {0}")]
     Manifest(u16),
+    /// A roster does not list the world and every robot of the team.
+    #[error("roster does not list the world and the {0} robots of the team")]
+    Roster(u16),
     /// A testbed field (state, action, observation) failed its codec's checks.
     #[error(transparent)]
     Field(#[from] CodecError),
@@ -163,6 +170,7 @@ impl ControlError {
             Self::Reserved(_) => "Reserved",
             Self::Order(_) => "Order",
             Self::Manifest(_) => "Manifest",
+            Self::Roster(_) => "Roster",
             Self::Field(e) => e.cause(),
             Self::NonFinite(_) => "NonFinite",
         }

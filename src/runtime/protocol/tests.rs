@@ -26,6 +26,7 @@ fn samples() -> Vec<M> {
                 fingerprint: 9,
                 pid: 42,
                 reserved: 0,
+                publisher: [0; 16],
                 mac: [5; 32],
             }),
         ),

@@ -3,14 +3,18 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
-use super::super::protocol::{Message, RobotCounters};
-use super::super::transport::Topic;
+use super::super::protocol::{Body, Message, RobotCounters};
+use super::super::transport::{Origin, Topic};
 use crate::family::SparseVec;
 use crate::testbed::Testbed;
 use crate::wire::{self, BlockKind, Schema};
 
 /// Blocks naming a round more than this far beyond the robot's current round are refused.
 pub const FUTURE_ROUNDS: u32 = 2;
+/// Blocks from a publisher no roster has named yet that a robot holds until one does
+/// (a teammate's first blocks may overtake the world's roster naming it); past this, the
+/// oldest is refused as forged.
+pub const UNVERIFIED_MAX: usize = 256;
 
 /// Pieces of a teammate's anticipated or realized message as they arrive: the
 /// epistemic (or evidence) block and the resource block.
@@ -49,6 +53,11 @@ pub(super) struct Inbox<T: Testbed> {
     /// Requests received: the (sender, round) pairs a teammate lacks.
     pub requests: Vec<Vec<(u16, u32)>>,
     pub counters: RobotCounters,
+    /// Every block publisher the world's rosters named, per stream (index 0 the world's,
+    /// 1 + i robot i's): a block is taken only from one of them.
+    pub admitted: Vec<Vec<u128>>,
+    /// Blocks from publishers no roster has named yet, in arrival order.
+    pub unverified: VecDeque<(Origin, Vec<u8>)>,
 }
 
 impl<T: Testbed> Inbox<T> {
@@ -67,18 +76,75 @@ impl<T: Testbed> Inbox<T> {
             realized: BTreeMap::new(),
             requests: Vec::new(),
             counters: RobotCounters::default(),
+            admitted: vec![Vec::new(); usize::from(team) + 1],
+            unverified: VecDeque::new(),
         }
     }
 
-    pub fn take(&mut self, topic: Topic, bytes: &[u8]) {
+    pub fn take(&mut self, topic: Topic, origin: Origin, bytes: &[u8]) {
         match topic {
             Topic::Control => match Message::<T>::decode(&self.cfg, self.team, bytes) {
+                // A roster takes effect at once, before the blocks delivered after it.
+                Ok(Message {
+                    body: Body::Roster(r),
+                    robot,
+                    ..
+                }) if robot == self.id => self.admit(&r.ids),
                 Ok(c) if c.robot == self.id => self.control.push_back(c),
                 _ => self.counters.rejected_control += 1,
             },
-            Topic::Blocks => self.take_block(bytes),
+            Topic::Blocks => match self.verify(origin) {
+                Verdict::Admitted => self.take_block(bytes),
+                Verdict::Forged => self.counters.forged += 1,
+                Verdict::Unknown => {
+                    if self.unverified.len() >= UNVERIFIED_MAX {
+                        self.unverified.pop_front();
+                        self.counters.forged += 1;
+                    }
+                    self.unverified.push_back((origin, bytes.to_vec()));
+                }
+            },
             Topic::Actions => {}
         }
+    }
+
+    /// Whether a block from `origin` comes from a publisher the world admitted.
+    fn verify(&self, origin: Origin) -> Verdict {
+        let (stream, id) = match origin {
+            Origin::Unchecked => return Verdict::Admitted,
+            Origin::Observer(..) => return Verdict::Forged,
+            Origin::World(id) => (0, id),
+            Origin::Robot(i, id) => (i + 1, id),
+        };
+        match self.admitted.get(stream) {
+            None => Verdict::Forged,
+            Some(ids) if ids.contains(&id) => Verdict::Admitted,
+            Some(_) => Verdict::Unknown,
+        }
+    }
+
+    /// Add a roster's publishers to the admitted ones, and take the held blocks they admit.
+    fn admit(&mut self, ids: &[Option<u128>]) {
+        for (k, id) in ids.iter().enumerate() {
+            if let (Some(id), Some(known)) = (id, self.admitted.get_mut(k)) {
+                if !known.contains(id) {
+                    known.push(*id);
+                }
+            }
+        }
+        let held = std::mem::take(&mut self.unverified);
+        for (origin, bytes) in held {
+            match self.verify(origin) {
+                Verdict::Admitted => self.take_block(&bytes),
+                _ => self.unverified.push_back((origin, bytes)),
+            }
+        }
+    }
+
+    /// Refuse, as forged, the held blocks no roster admitted (at the end of an episode).
+    pub fn refuse_unverified(&mut self) {
+        self.counters.forged += self.unverified.len() as u64;
+        self.unverified.clear();
     }
 
     fn take_block(&mut self, bytes: &[u8]) {
@@ -149,6 +215,16 @@ impl<T: Testbed> Inbox<T> {
         }
         self.counters.received += 1;
     }
+}
+
+/// What [`Inbox::verify`] says of a block's publisher.
+enum Verdict {
+    /// The world admitted it for its stream (or the transport has no publisher ids).
+    Admitted,
+    /// An observer's stream, or a stream of no party of the team.
+    Forged,
+    /// No roster has named it (yet).
+    Unknown,
 }
 
 /// Put a block's entries into the piece of `p` it fills, unless that piece is already

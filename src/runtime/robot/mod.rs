@@ -215,6 +215,7 @@ impl<T: Testbed> Robot<'_, T> {
             fingerprint: self.spec.fingerprint(),
             pid: std::process::id(),
             reserved: 0,
+            publisher: t.block_publisher().unwrap_or(0).to_le_bytes(),
             mac: [0; 32],
         };
         self.spec.secret().sign_hello(id, &mut hello);
@@ -222,7 +223,7 @@ impl<T: Testbed> Robot<'_, T> {
         let (round, start_rejoin) = loop {
             send_ctl(t, &hello)?;
             let inbox = &mut self.inbox;
-            t.poll(Duration::from_millis(20), &mut |tp, b| inbox.take(tp, b))?;
+            t.poll_from(Duration::from_millis(20), &mut |tp, o, b| inbox.take(tp, o, b))?;
             if let Some(k) = self.inbox.control.iter().position(|c| c.kind() == Kind::Start) {
                 let s = self.inbox.control.remove(k).expect("found");
                 // Keep the manifests a rejoining robot is sent right after its Start.

@@ -55,6 +55,8 @@ impl<T: Testbed> Robot<'_, T> {
             &|| "repair at the end of the episode".into(),
             &|r| r.missing(usize::MAX, false).is_empty(),
         )?;
+        // What no roster admitted by now never will be: counted before the report.
+        self.inbox.refuse_unverified();
         let snap = SparseVec::from_dense(self.agent.member.eta());
         let meta = self.meta(BlockKind::Snapshot, self.id as u16, round);
         publish_block(t, None, &meta, Entries::Sparse(&snap), &mut self.inbox.counters)?;

@@ -187,7 +187,7 @@ impl<T: Testbed> Robot<'_, T> {
 
     pub(super) fn pump(&mut self, t: &mut dyn Transport, timeout: Duration) -> Result<(), RuntimeError> {
         let inbox = &mut self.inbox;
-        t.poll(timeout, &mut |tp, b| inbox.take(tp, b))?;
+        t.poll_from(timeout, &mut |tp, o, b| inbox.take(tp, o, b))?;
         self.after_poll(t)
     }
 

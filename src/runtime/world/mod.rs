@@ -111,6 +111,8 @@ fn handshake<T: Testbed>(
     let team = spec.team();
     let deadline = Instant::now() + spec.startup_timeout();
     let mut ready = BTreeSet::new();
+    // The robots that were sent Start: each roster goes to all of them.
+    let mut started: Vec<u16> = Vec::new();
     while ready.len() < n {
         if Instant::now() > deadline {
             let missing: Vec<usize> = (0..n).filter(|i| !ready.contains(&(*i as u16))).collect();
@@ -131,6 +133,11 @@ fn handshake<T: Testbed>(
                 if hello.fingerprint != spec.fingerprint() {
                     return Err(other_settings(r));
                 }
+                sv.admit_publisher(r, &hello);
+                if !started.contains(&r) {
+                    started.push(r);
+                }
+                sv.announce(t, &started)?;
                 let state = referee.world().state(usize::from(r));
                 sv.send(
                     t,
@@ -255,8 +262,10 @@ pub fn run_world_watched<T: Testbed>(
     res.retransmitted_seen = sv.w.retransmitted_seen;
     res.requests_seen = sv.w.requests_seen;
     for m in &sv.members {
-        res.robots.add(&m.earlier);
-        res.robots.add(&m.current);
+        let mut mine = m.earlier;
+        mine.add(&m.current);
+        res.robots.add(&mine);
+        res.per_robot.push(mine);
     }
     Ok(WorldReport {
         episodes,

@@ -156,6 +156,8 @@ pub struct Resilience {
     pub requests_seen: u64,
     /// Sum over robot processes of their last reported counters.
     pub robots: RobotCounters,
+    /// The same, robot by robot (every process of robot i summed).
+    pub per_robot: Vec<RobotCounters>,
 }
 
 /// A one-line summary of a run's repair figures (for logs and reports).

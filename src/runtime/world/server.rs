@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use super::super::protocol::{
-    Body, Hello, Kind, Manifest, Message, RobotCounters, RoundStart, Start, Step, monotonic_ns,
+    Body, Hello, Kind, Manifest, Message, RobotCounters, Roster, RoundStart, Start, Step, monotonic_ns,
 };
 use super::super::trace;
 use super::super::transport::{Addressee, Topic, Transport};
@@ -29,6 +29,8 @@ pub(super) struct Member {
     /// The process id of the admitted process and of the one waiting.
     pub pid: u32,
     pub pending_pid: u32,
+    /// The block publisher of the latest process admitted or waiting (from its Hello).
+    pub publisher: Option<u128>,
     /// Counters last reported by the current process, and the sum over earlier ones.
     pub current: RobotCounters,
     pub earlier: RobotCounters,
@@ -89,6 +91,29 @@ impl<T: Testbed> Server<'_, T> {
         }
     }
 
+    /// Record the block publisher of robot `r`'s authentic Hello: admitted from now on.
+    pub fn admit_publisher(&mut self, r: u16, hello: &Hello) {
+        let id = u128::from_le_bytes(hello.publisher);
+        if id != 0 {
+            self.w.admit_publisher(r, id);
+            self.members[usize::from(r)].publisher = Some(id);
+        }
+    }
+
+    /// Tell robots `to` the block publishers admitted now (the world's, then each
+    /// robot's latest): a robot takes blocks only from those a roster named.
+    pub fn announce(&self, t: &mut dyn Transport, to: &[u16]) -> Result<(), RuntimeError> {
+        let team = self.team();
+        let ids = std::iter::once(t.block_publisher())
+            .chain(self.members.iter().map(|m| m.publisher))
+            .collect();
+        let roster = Roster { ids };
+        for &r in to {
+            self.send(t, &Message::new(r, team, 0, Body::Roster(roster.clone())))?;
+        }
+        Ok(())
+    }
+
     /// Whether robot `r`'s Hello proves the run's secret; one that does not is counted
     /// and refused (a warning names the pid it claims, once per run).
     pub fn authentic(&mut self, r: u16, hello: &Hello) -> bool {
@@ -109,7 +134,7 @@ impl<T: Testbed> Server<'_, T> {
     /// Poll, then handle Hellos of restarted robots and answer repeated requests.
     pub fn pump(&mut self, t: &mut dyn Transport, timeout: Duration) -> Result<(), RuntimeError> {
         let w = &mut self.w;
-        t.poll(timeout, &mut |tp, b| w.take(tp, b))?;
+        t.poll_from(timeout, &mut |tp, o, b| w.take(tp, o, b))?;
         if !self.running {
             return Ok(());
         }
@@ -132,6 +157,7 @@ impl<T: Testbed> Server<'_, T> {
                     return Err(RuntimeError::RestartedStrict(r));
                 }
                 self.presume_dead(r);
+                self.admit_publisher(r, &hello);
                 let m = &mut self.members[usize::from(r)];
                 (m.pending, m.pending_pid) = (Some(hello.nonce), hello.pid);
             }
@@ -234,6 +260,11 @@ impl<T: Testbed> Server<'_, T> {
             let Some(nonce) = self.members[usize::from(r)].pending else {
                 continue;
             };
+            // The team learns the new process's publisher before it can publish.
+            let to: Vec<u16> = (0..team)
+                .filter(|&k| k == r || self.members[usize::from(k)].alive)
+                .collect();
+            self.announce(t, &to)?;
             let state = world.state(usize::from(r));
             self.send(
                 t,

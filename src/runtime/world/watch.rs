@@ -8,7 +8,7 @@ use hdrhistogram::Histogram;
 
 use super::super::protocol::{Kind, Message};
 use super::super::robot::FUTURE_ROUNDS;
-use super::super::transport::Topic;
+use super::super::transport::{Origin, Topic};
 use super::report::{Histograms, KindStats};
 use crate::plan::PlanCodec;
 use crate::testbed::Testbed;
@@ -35,6 +35,9 @@ pub(super) struct Watch<T: Testbed> {
     pub retransmitted_seen: u64,
     pub requests_seen: u64,
     pub hist: Histograms,
+    /// Every block publisher admitted for robot i (from its Hellos): blocks on robot i's
+    /// stream from any other port are refused.
+    pub publishers: Vec<Vec<u128>>,
 }
 
 impl<T: Testbed> Watch<T> {
@@ -57,6 +60,7 @@ impl<T: Testbed> Watch<T> {
             retransmitted_seen: 0,
             requests_seen: 0,
             hist: Histograms::new(),
+            publishers: vec![Vec::new(); usize::from(team)],
         }
     }
 
@@ -65,23 +69,44 @@ impl<T: Testbed> Watch<T> {
         *self.rejected_by_cause.entry(cause.to_string()).or_default() += 1;
     }
 
-    pub fn take(&mut self, topic: Topic, bytes: &[u8]) {
+    /// Admit `id` as a block publisher of robot `r` (from its authentic Hello).
+    pub fn admit_publisher(&mut self, r: u16, id: u128) {
+        if let Some(ids) = self.publishers.get_mut(usize::from(r)) {
+            if !ids.contains(&id) {
+                ids.push(id);
+            }
+        }
+    }
+
+    pub fn take(&mut self, topic: Topic, origin: Origin, bytes: &[u8]) {
         match topic {
             Topic::Actions => match Message::<T>::decode(&self.cfg, self.team, bytes) {
                 Ok(c) => self.control.push(c),
                 Err(_) => self.rejected_control += 1,
             },
-            Topic::Blocks => self.take_block(bytes),
+            Topic::Blocks => self.take_block(origin, bytes),
             Topic::Control => {}
         }
     }
 
-    fn take_block(&mut self, bytes: &[u8]) {
+    fn take_block(&mut self, origin: Origin, bytes: &[u8]) {
         let view = match wire::decode_for(bytes, &self.schema) {
             Ok(v) if v.meta().sender < self.team => v,
             Ok(_) => return self.reject("UnknownSender"),
             Err(e) => return self.reject(e.cause()),
         };
+        // Only the port the world admitted for a robot speaks on its stream; an
+        // observer's stream is read, counted and refused.
+        match origin {
+            Origin::Unchecked => {}
+            Origin::Observer(..) => return self.reject("ObserverStream"),
+            Origin::World(_) => return self.reject("NotAdmitted"),
+            Origin::Robot(i, id) => {
+                if !self.publishers.get(i).is_some_and(|ids| ids.contains(&id)) {
+                    return self.reject("NotAdmitted");
+                }
+            }
+        }
         let m = view.meta();
         if m.round > self.current_round.saturating_add(FUTURE_ROUNDS) {
             return self.reject("FarFuture");
