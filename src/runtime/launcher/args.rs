@@ -46,9 +46,10 @@ pub struct TeamArgs {
     /// Value encoding of the increment blocks (f64 reproduces the in-process run exactly).
     #[arg(long, value_enum, default_value = "f64")]
     pub encoding: EncodingName,
-    /// Seconds to wait for every process to connect.
-    #[arg(long, default_value_t = 20.0, allow_hyphen_values = true)]
-    pub startup_timeout: f64,
+    /// Seconds to wait for every process to connect (default: 20, or half a second per
+    /// robot in a team of more than 40: every process opens a block stream of each party).
+    #[arg(long, allow_hyphen_values = true)]
+    pub startup_timeout: Option<f64>,
     /// Seconds a phase may take before a silent process is reported dead (strict: the
     /// run fails; tolerant: the team goes on without it).
     #[arg(long, default_value_t = 10.0, allow_hyphen_values = true)]
@@ -232,8 +233,11 @@ impl TeamArgs {
 
     /// Validate into a [`TeamSpec`] of testbed `T`.
     pub fn spec<T: Testbed>(&self) -> Result<TeamSpec<T>> {
+        let startup_timeout = self
+            .startup_timeout
+            .unwrap_or_else(|| default_startup_timeout(self.bed.robots));
         for (name, v) in [
-            ("--startup-timeout", self.startup_timeout),
+            ("--startup-timeout", startup_timeout),
             ("--phase-timeout", self.phase_timeout),
         ] {
             if !(v.is_finite() && v > 0.0 && v <= 86_400.0) {
@@ -262,12 +266,18 @@ impl TeamArgs {
                 EncodingName::F64 => Encoding::F64,
                 EncodingName::F32 => Encoding::F32,
             },
-            startup_timeout: Duration::from_secs_f64(self.startup_timeout),
+            startup_timeout: Duration::from_secs_f64(startup_timeout),
             phase_timeout: Duration::from_secs_f64(self.phase_timeout),
             tolerant: self.tolerate_faults,
             wait: Duration::from_secs_f64(self.wait_ms / 1e3),
         })?)
     }
+}
+
+/// The start-up timeout of a team of `robots` when none is given: 20 s, or half a second
+/// per robot past 40 robots (a team of 64 starts in about 15 s on a 2-core machine).
+pub fn default_startup_timeout(robots: usize) -> f64 {
+    (0.5 * robots as f64).max(20.0)
 }
 
 /// A specification file the launcher writes for its children: the testbed's name and
