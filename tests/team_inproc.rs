@@ -5,7 +5,9 @@ use std::time::Duration;
 
 use fedaif::experiment::rocksample::run_trial_traced;
 use fedaif::runtime::faults::{FaultConfig, Faulty};
-use fedaif::runtime::{InProc, TeamSpec, Topic, run_robot, run_world};
+use fedaif::runtime::{
+    Fill, InProc, Origin, RuntimeError, TeamSpec, Topic, Transport, TransportError, run_robot, run_world,
+};
 use fedaif::testbed::rocksample::RockSample;
 
 mod common;
@@ -275,4 +277,93 @@ fn f32_teams_hold_the_same_bits_after_repair() {
             ep.max_deviation
         );
     }
+}
+
+/// A robot whose transport fails after `budget` publishes: the process is gone.
+struct Dies {
+    inner: InProc,
+    budget: usize,
+}
+
+impl Transport for Dies {
+    fn publish(&mut self, topic: Topic, len: usize, fill: &mut Fill<'_>) -> Result<(), TransportError> {
+        if self.budget == 0 {
+            return Err(TransportError::Interrupted);
+        }
+        self.budget -= 1;
+        self.inner.publish(topic, len, fill)
+    }
+
+    fn poll_from(
+        &mut self,
+        timeout: Duration,
+        on: &mut dyn FnMut(Topic, Origin, &[u8]),
+    ) -> Result<usize, TransportError> {
+        self.inner.poll_from(timeout, on)
+    }
+}
+
+/// When every robot of a tolerant team is dead, the world does not race through the
+/// remaining episodes with nobody (it would never pause to hear a Hello): it waits the
+/// start-up timeout for one, then ends the run with an error that says so.
+#[test]
+fn a_tolerant_world_whose_robots_all_died_waits_for_a_hello_then_says_the_team_is_lost() {
+    let spec = spec("CF-CP-exact", 2, 1_000_000)
+        .with(|s| {
+            s.tolerant = true;
+            s.phase_timeout = Duration::from_millis(300);
+            s.startup_timeout = Duration::from_millis(1500);
+        })
+        .unwrap();
+    let mut ends = InProc::team(&[
+        vec![Topic::Actions, Topic::Blocks],
+        vec![Topic::Control, Topic::Blocks],
+        vec![Topic::Control, Topic::Blocks],
+    ]);
+    let robots: Vec<InProc> = ends.drain(1..).collect();
+    let mut world_end = ends.pop().unwrap();
+    let began = std::time::Instant::now();
+    let (world, robots) = std::thread::scope(|s| {
+        let handles: Vec<_> = robots
+            .into_iter()
+            .enumerate()
+            .map(|(i, t)| {
+                let spec = &spec;
+                // Hello, Ready, then a few rounds of messages.
+                s.spawn(move || {
+                    run_robot(
+                        &mut Dies {
+                            inner: t,
+                            budget: 40 + 7 * i,
+                        },
+                        spec,
+                        i,
+                    )
+                })
+            })
+            .collect();
+        let world = run_world(&mut world_end, &spec);
+        (
+            world,
+            handles.into_iter().map(|h| h.join().unwrap()).collect::<Vec<_>>(),
+        )
+    });
+    let took = began.elapsed();
+    for r in robots {
+        assert!(
+            matches!(r, Err(RuntimeError::Transport(TransportError::Interrupted))),
+            "{r:?}"
+        );
+    }
+    match world {
+        Err(RuntimeError::TeamLost { after }) => assert_eq!(after, Duration::from_millis(1500)),
+        other => panic!(
+            "expected the team to be lost, got {:?}",
+            other.map(|r| r.episodes.len())
+        ),
+    }
+    assert!(
+        took >= Duration::from_millis(1500),
+        "the world did not wait for a Hello: {took:?}"
+    );
 }

@@ -32,7 +32,7 @@ use thiserror::Error;
 pub use protocol::RobotCounters;
 pub use robot::run_robot;
 pub use spec::{MAX_TEAM, SpecError, TeamSettings, TeamSpec};
-pub use transport::{Addressee, InProc, Topic, Transport, TransportError};
+pub use transport::{Addressee, Fill, InProc, Origin, Topic, Transport, TransportError};
 pub use world::{WorldReport, run_world};
 
 /// Why a team run failed.
@@ -57,6 +57,14 @@ pub enum RuntimeError {
         /// What was expected of them.
         what: String,
         /// The deadline.
+        after: Duration,
+    },
+    /// Every robot of a tolerant team was presumed dead and none said Hello again.
+    #[error(
+        "every robot was presumed dead and none said Hello again within {after:?} (the start-up timeout); the run cannot go on"
+    )]
+    TeamLost {
+        /// How long the world waited for a Hello.
         after: Duration,
     },
     /// A robot's Hello carries another team specification's fingerprint.

@@ -252,6 +252,26 @@ impl<T: Testbed> Server<'_, T> {
         }
     }
 
+    /// With every robot presumed dead, wait (up to the start-up timeout) for one to say
+    /// Hello again rather than play empty rounds, which would run through the episodes
+    /// without a pause to hear Hellos; [`RuntimeError::TeamLost`] if none does.
+    pub fn await_anyone(&mut self, t: &mut dyn Transport) -> Result<(), RuntimeError> {
+        let waiting = |sv: &Self| sv.members.iter().all(|m| !m.alive && m.pending.is_none());
+        if !waiting(self) {
+            return Ok(());
+        }
+        let after = self.spec.startup_timeout();
+        let deadline = Instant::now() + after;
+        tracing::warn!("every robot is presumed dead; waiting up to {after:?} for one to say Hello again");
+        while waiting(self) {
+            if Instant::now() >= deadline {
+                return Err(RuntimeError::TeamLost { after });
+            }
+            self.pump(t, Duration::from_millis(20))?;
+        }
+        Ok(())
+    }
+
     /// Admit the restarted robots waiting to rejoin, at global round `round`: Start with
     /// their state, the manifests of the episode so far, then wait for Ready.
     pub fn admit(&mut self, t: &mut dyn Transport, round: u32, world: &T::World) -> Result<(), RuntimeError> {
@@ -332,6 +352,7 @@ impl<T: Testbed> Parties<T> for Remote<'_, '_, T> {
         }
         let round = self.global(referee.next_round());
         self.sv.w.current_round = round;
+        self.sv.await_anyone(self.t)?;
         self.sv.admit(self.t, round, referee.world())
     }
 
