@@ -277,7 +277,11 @@ fn body() -> impl Strategy<Value = Body<RockSample>> {
             publisher: [0; 16],
             mac: [0; 32],
         })),
-        (any::<bool>(), cell()).prop_map(|(rejoin, state)| Body::Start(Start { rejoin, state })),
+        (any::<bool>(), any::<u64>(), cell()).prop_map(|(rejoin, nonce, state)| Body::Start(Start {
+            rejoin,
+            nonce,
+            state
+        })),
         (t.clone(), cell(), order()).prop_map(|(t, state, order)| Body::RoundStart(RoundStart { t, state, order })),
         (t.clone(), action()).prop_map(|(t, action)| Body::Act { t, action }),
         (t, -10.0..10.0f64, obs()).prop_map(|(t, reward, obs)| Body::Step(Step { t, reward, obs })),
@@ -386,8 +390,14 @@ fn misfit() -> impl Strategy<Value = Injection> {
                 .prop_map(|(t, round, reward, obs)| (round, Body::Step(Step { t, reward, obs }))),
             (wrong_round.clone(), obs())
                 .prop_map(|((t, round), obs)| (round, Body::Step(Step { t, reward: 0.0, obs }))),
-            (any_round.clone(), any::<bool>(), cell())
-                .prop_map(|(round, rejoin, state)| (round, Body::Start(Start { rejoin, state }))),
+            (any_round.clone(), any::<bool>(), cell()).prop_map(|(round, rejoin, state)| (
+                round,
+                Body::Start(Start {
+                    rejoin,
+                    nonce: 0,
+                    state
+                })
+            )),
             (outside.clone(), any::<bool>(), vec(any::<bool>(), ROBOTS))
                 .prop_map(|(round, replay, seen)| (round, Body::Manifest(Manifest { replay, seen }))),
             (any_round.clone(), body()).prop_filter_map("robot-to-world kinds", |(round, b)| matches!(

@@ -221,6 +221,10 @@ impl<T: Transport> Transport for Faulty<T> {
         self.stats.clone()
     }
 
+    fn reconnect(&mut self) -> Result<(), TransportError> {
+        self.inner.reconnect()
+    }
+
     fn block_publisher(&self) -> Option<u128> {
         self.inner.block_publisher()
     }

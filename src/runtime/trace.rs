@@ -389,6 +389,10 @@ impl Transport for Traced<'_> {
         })
     }
 
+    fn reconnect(&mut self) -> Result<(), TransportError> {
+        self.0.reconnect()
+    }
+
     fn block_publisher(&self) -> Option<u128> {
         self.0.block_publisher()
     }

@@ -166,6 +166,14 @@ pub trait Transport {
         None
     }
 
+    /// Re-establish the endpoint's links after its party lost touch with the team (a
+    /// tolerant robot does this before it says Hello again). Over Zenoh it opens a new
+    /// session, whose links and declarations are new: one that lived through a long
+    /// outage may never be heard again. Nothing to do by default (shared memory).
+    fn reconnect(&mut self) -> Result<(), TransportError> {
+        Ok(())
+    }
+
     /// What a fault injector wrapped around this endpoint did (none by default).
     fn fault_stats(&self) -> super::faults::FaultStats {
         super::faults::FaultStats::default()

@@ -19,7 +19,11 @@
 //!   [`CongestionControl::Drop`] drops any message, control messages included, after a
 //!   millisecond of a full queue, which the protocol does not repair (a soak under load
 //!   ended with ledgers unlike the data log); a dead robot's link closes at once, so it
-//!   never holds a publisher.
+//!   never holds a publisher. A robot cut off from the network does hold the world's
+//!   publishers (and, since the world forwards every block, the team) until Zenoh closes
+//!   its link: in a tolerant team after a quarter of the phase timeout, not Zenoh's 5 s
+//!   ([`ZenohOptions::tolerant_phase`]), and a robot that lost touch opens a new session
+//!   before it says Hello again ([`Transport::reconnect`]).
 //! - **Own messages**: publishers deliver to remote subscribers only, so an endpoint
 //!   never receives what it published.
 //! - **Connecting** ([`ZenohOptions`]): without a configuration file the world is a Zenoh
@@ -85,6 +89,12 @@ pub struct ZenohOptions {
     pub endpoint: Option<String>,
     /// How long a robot tries to reach the world (the team's startup timeout).
     pub connect_timeout: Duration,
+    /// A tolerant team's phase timeout (`None`: a strict team). Unless the file says
+    /// otherwise, a link that keeps a publisher waiting is closed after a quarter of it
+    /// (0.5 to 5 s; Zenoh's `wait_before_close`, 5 s by default) and a silent link after
+    /// the phase timeout (1 to 10 s; Zenoh's lease, 10 s by default): a robot cut off
+    /// from the world holds the team up for that long, not for Zenoh's defaults.
+    pub tolerant_phase: Option<Duration>,
 }
 
 impl ZenohOptions {
@@ -94,6 +104,7 @@ impl ZenohOptions {
             config: None,
             endpoint: None,
             connect_timeout,
+            tolerant_phase: None,
         }
     }
 
@@ -171,6 +182,24 @@ impl ZenohOptions {
                     .map_err(bad(format!("setting {key} in the Zenoh configuration")))?;
             }
         }
+        if let Some(phase) = self.tolerant_phase {
+            let close = (phase / 4).clamp(Duration::from_millis(500), Duration::from_secs(5));
+            let lease = phase.clamp(Duration::from_secs(1), Duration::from_secs(10));
+            for (key, value) in [
+                (
+                    "transport/link/tx/queue/congestion_control/block/wait_before_close",
+                    close.as_micros().to_string(),
+                ),
+                ("transport/link/tx/lease", lease.as_millis().to_string()),
+            ] {
+                // A value the file left at Zenoh's default is fedaif's to choose.
+                let default = ::zenoh::Config::default().get_json(key).ok();
+                if c.get_json(key).ok() == default {
+                    c.insert_json5(key, &value)
+                        .map_err(bad(format!("setting {key} in the Zenoh configuration")))?;
+                }
+            }
+        }
         Ok(c)
     }
 }
@@ -234,6 +263,10 @@ pub struct Zenoh {
     team: usize,
     /// Busy-poll budget of [`Transport::poll`] before it blocks.
     spin: Option<Duration>,
+    /// What opened the endpoint, to open it again ([`Transport::reconnect`]).
+    run: String,
+    role: Role,
+    options: ZenohOptions,
 }
 
 impl std::fmt::Debug for Zenoh {
@@ -305,6 +338,9 @@ impl Zenoh {
             rx,
             team,
             spin: None,
+            run: run.to_string(),
+            role,
+            options: options.clone(),
         })
     }
 
@@ -516,5 +552,17 @@ impl Transport for Zenoh {
                 }
             }
         }
+    }
+
+    /// A new session with new declarations; the old one is closed on a thread of its own
+    /// (closing waits for links that may be stuck).
+    fn reconnect(&mut self) -> Result<(), TransportError> {
+        let mut fresh = Self::open(&self.run, self.role, self.team, &self.options)?;
+        fresh.spin = self.spin;
+        let old = std::mem::replace(self, fresh);
+        let _ = std::thread::Builder::new()
+            .name("zenoh-close".into())
+            .spawn(move || drop(old));
+        Ok(())
     }
 }

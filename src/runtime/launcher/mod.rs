@@ -91,7 +91,10 @@ fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> Result<()> {
         Role::World,
         sizing(&spec),
         on_full(&spec),
-        startup,
+        net::Waits {
+            startup,
+            tolerant_phase: spec.tolerant().then(|| spec.phase_timeout()),
+        },
         spin,
     )
     .map_err(|source| LaunchError::Transport {
@@ -315,7 +318,10 @@ fn robot_for<T: Testbed>(args: &RobotArgs, spec: TeamSpec<T>) -> Result<()> {
         role,
         sizing(&spec),
         on_full(&spec),
-        startup,
+        net::Waits {
+            startup,
+            tolerant_phase: spec.tolerant().then(|| spec.phase_timeout()),
+        },
         spin,
     )
     .map_err(|source| LaunchError::Transport {

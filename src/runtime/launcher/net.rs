@@ -104,6 +104,7 @@ impl TransportArgs {
             config: self.zenoh_config.clone(),
             endpoint: self.zenoh_listen.clone(),
             connect_timeout: Duration::ZERO,
+            tolerant_phase: None,
         }
         .world_endpoint(run)
     }
@@ -138,18 +139,32 @@ pub enum Endpoint {
     Zenoh(Box<super::super::zenoh::Zenoh>),
 }
 
+/// A team's timeouts that a transport needs to know.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Waits {
+    /// How long a Zenoh robot tries to reach the world.
+    pub startup: Duration,
+    /// A tolerant team's phase timeout (`None`: strict).
+    pub tolerant_phase: Option<Duration>,
+}
+
 /// Open the endpoint of `role` for a team of `sizing.team` robots with the transport of
-/// `args`, waiting as `spin` says (see [`Iox2::set_spin`]). `startup` bounds how long a
-/// Zenoh robot tries to reach the world.
+/// `args`, waiting as `spin` says (see [`Iox2::set_spin`]). `waits.startup` bounds how
+/// long a Zenoh robot tries to reach the world; `waits.tolerant_phase` is a tolerant
+/// team's phase timeout (see the Zenoh options' `tolerant_phase`).
 pub(super) fn open(
     args: &TransportArgs,
     run: &str,
     role: Role,
     sizing: Sizing,
     on_full: OnFull,
-    startup: Duration,
+    waits: Waits,
     spin: Option<Duration>,
 ) -> std::result::Result<Endpoint, TransportError> {
+    let Waits {
+        startup,
+        tolerant_phase,
+    } = waits;
     match args.transport {
         TransportName::Iceoryx2 => {
             let mut t = Iox2::open_sized(run, role, sizing, on_full)?;
@@ -162,6 +177,7 @@ pub(super) fn open(
                 config: args.zenoh_config.clone(),
                 endpoint: args.zenoh_listen.clone(),
                 connect_timeout: startup,
+                tolerant_phase,
             };
             // Zenoh's publishers always block (see the module's docs): `on_full` is iceoryx2's.
             let _ = on_full;
@@ -171,7 +187,7 @@ pub(super) fn open(
         }
         #[cfg(not(feature = "zenoh"))]
         TransportName::Zenoh => {
-            let _ = startup;
+            let _ = (startup, tolerant_phase);
             Err(TransportError::Zenoh {
                 what: "opening the Zenoh transport".into(),
                 reason: "this fedaif was built without it; rebuild with `cargo build --release --features zenoh`"
@@ -224,6 +240,10 @@ impl Transport for Endpoint {
 
     fn block_publisher(&self) -> Option<u128> {
         self.inner_ref().block_publisher()
+    }
+
+    fn reconnect(&mut self) -> std::result::Result<(), TransportError> {
+        self.inner().reconnect()
     }
 
     fn fault_stats(&self) -> FaultStats {

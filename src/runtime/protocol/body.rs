@@ -114,6 +114,10 @@ pub struct Start<S> {
     /// Admitted mid-run (restarted, or back after losing touch): the message's round is
     /// the first it takes part in.
     pub rejoin: bool,
+    /// The nonce of the Hello it answers: a robot takes only the Start of its own Hello
+    /// (a Start answering an earlier Hello, or a second answer to the same one, may
+    /// arrive while it says Hello again).
+    pub nonce: u64,
     /// The robot's state.
     pub state: S,
 }
@@ -293,7 +297,7 @@ impl<T: Testbed> Body<T> {
     pub fn max_len(team: usize) -> usize {
         let fixed = [
             std::mem::size_of::<Hello>(),
-            4 + T::State::MAX_LEN,
+            12 + T::State::MAX_LEN,
             8 + T::State::MAX_LEN + 2 * team,
             8 + T::Action::MAX_LEN,
             16 + T::Obs::MAX_LEN,
@@ -313,6 +317,7 @@ impl<T: Testbed> Body<T> {
             Self::Start(s) => {
                 let at = out.len() + 2;
                 out.extend_from_slice(&[u8::from(s.rejoin), 0, 0, 0]);
+                out.extend_from_slice(&s.nonce.to_le_bytes());
                 put_value(out, at, &s.state);
             }
             Self::RoundStart(r) => {
@@ -372,14 +377,15 @@ impl<T: Testbed> Body<T> {
                 Self::Hello(h)
             }
             Kind::Start => {
-                at_least(b, 4)?;
+                at_least(b, 12)?;
                 let rejoin = flag(b[0], "Start rejoin flag")?;
                 zero(&b[1..2], "Start padding")?;
                 let len = usize::from(u16_at(b, 2));
-                exact(b, 4 + len)?;
+                exact(b, 12 + len)?;
                 Self::Start(Start {
                     rejoin,
-                    state: get_value(cfg, &b[4..], len)?,
+                    nonce: u64::from_le_bytes(b[4..12].try_into().expect("8 bytes")),
+                    state: get_value(cfg, &b[12..], len)?,
                 })
             }
             Kind::RoundStart => Self::RoundStart(decode_round_start::<T>(cfg, team, b)?),

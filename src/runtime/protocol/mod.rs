@@ -33,7 +33,7 @@ use crate::testbed::CodecError;
 /// The magic of a control message.
 pub const CONTROL_MAGIC: [u8; 4] = *b"FAIC";
 /// The control protocol version.
-pub const CONTROL_VERSION: u16 = 3;
+pub const CONTROL_VERSION: u16 = 4;
 /// Length of the header.
 pub const HEADER_LEN: usize = 16;
 

@@ -36,6 +36,7 @@ fn samples() -> Vec<M> {
             4,
             Body::Start(Start {
                 rejoin: true,
+                nonce: 0x0102_0304_0506_0708,
                 state: (0, 6),
             }),
         ),

@@ -224,7 +224,11 @@ impl<T: Testbed> Robot<'_, T> {
             send_ctl(t, &hello)?;
             let inbox = &mut self.inbox;
             t.poll_from(Duration::from_millis(20), &mut |tp, o, b| inbox.take(tp, o, b))?;
-            if let Some(k) = self.inbox.control.iter().position(|c| c.kind() == Kind::Start) {
+            // Only the answer to this Hello: a Start of an earlier one (the world answers
+            // every Hello it hears) would admit the robot at a round the world has left.
+            let mine = |c: &Message<T>| matches!(&c.body, Body::Start(s) if s.nonce == nonce);
+            self.inbox.control.retain(|c| c.kind() != Kind::Start || mine(c));
+            if let Some(k) = self.inbox.control.iter().position(mine) {
                 let s = self.inbox.control.remove(k).expect("found");
                 // Keep the manifests a rejoining robot is sent right after its Start.
                 self.inbox.control.retain(|c| c.kind() == Kind::Manifest);
@@ -309,6 +313,7 @@ pub fn run_robot<T: Testbed>(
             Ok(()) => return Ok(me.inbox.counters),
             Err(e @ RuntimeError::Timeout { .. }) if spec.tolerant() => {
                 tracing::warn!("{e}; saying Hello to the world again");
+                t.reconnect()?;
                 rejoin = true;
             }
             Err(e) => return Err(e),

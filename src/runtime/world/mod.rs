@@ -141,7 +141,16 @@ fn handshake<T: Testbed>(
                 let state = referee.world().state(usize::from(r));
                 sv.send(
                     t,
-                    &Message::new(r, team, 0, Body::Start(Start { rejoin: false, state })),
+                    &Message::new(
+                        r,
+                        team,
+                        0,
+                        Body::Start(Start {
+                            rejoin: false,
+                            nonce: hello.nonce,
+                            state,
+                        }),
+                    ),
                 )?;
                 sv.members[usize::from(r)].nonce = hello.nonce;
                 sv.members[usize::from(r)].pid = hello.pid;

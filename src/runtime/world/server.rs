@@ -288,7 +288,16 @@ impl<T: Testbed> Server<'_, T> {
             let state = world.state(usize::from(r));
             self.send(
                 t,
-                &Message::new(r, team, round, Body::Start(Start { rejoin: true, state })),
+                &Message::new(
+                    r,
+                    team,
+                    round,
+                    Body::Start(Start {
+                        rejoin: true,
+                        nonce,
+                        state,
+                    }),
+                ),
             )?;
             for (&mr, seen) in &self.manifests {
                 let body = Body::Manifest(Manifest {
