@@ -49,13 +49,15 @@ const LOSS_PERCENT: u32 = 20;
 const TBF: [&str; 6] = ["rate", "256kbit", "burst", "4kb", "latency", "200ms"];
 
 /// The world of the tolerant run ends after the episode during which this many seconds
-/// (after the handshake) have passed.
-const STOP_AFTER: f64 = 35.0;
-/// A robot silent this long is presumed dead (tolerant run): less than the cut, and more
-/// than the 5 s for which Zenoh's blocking congestion control holds a publisher whose
-/// receiver is unreachable before it closes that link (`wait_before_close`). With less,
-/// the world's forwarding to a cut-off robot, once its TCP buffer is full, stalls the
-/// whole team for those 5 s, and every robot is presumed dead (see the README).
+/// (after the handshake) have passed. A tolerant robot that hears nothing from the world
+/// waits three phase timeouts (18 s) before it concludes it lost touch and says Hello
+/// again, so robot 2, cut off at 19 s, says Hello at about 37 s: this leaves it about
+/// 10 s to be admitted and to play episodes again.
+const STOP_AFTER: f64 = 48.0;
+/// A robot silent this long is presumed dead (tolerant run): less than the cut. In a
+/// tolerant team Zenoh closes a link that holds a publisher up after a quarter of it
+/// (1.5 s; `wait_before_close`, 5 s by Zenoh's default, with which the world's
+/// forwarding to a cut-off robot stalled the whole team for 5 s).
 const PHASE_TIMEOUT: f64 = 6.0;
 /// Injected faults: the robots' fault injector options.
 const INJECTED: [&str; 7] = ["--drop", "0.1", "--delay", "2", "--dup", "0.1", "--reorder"];

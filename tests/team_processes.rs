@@ -354,7 +354,7 @@ fn hostile_blocks_are_dropped_counted_and_change_no_belief() {
 
 /// The probe of a forger, over real processes: an observer (a tap, which holds a block
 /// stream of its own) publishes well-formed realized blocks in robot 1's name, one round
-/// ahead of robot 1 and with the ids robot 1 will use, all through a strict team's 300
+/// ahead of robot 1 and with the ids robot 1 will use, all through a strict team's 1500
 /// episodes; a second endpoint of robot 1 tries to take robot 1's stream. The second
 /// endpoint is refused; the forged blocks change nothing (actions, rewards and final
 /// natural parameters equal the in-process run bit for bit), every robot and the world
@@ -370,7 +370,11 @@ fn a_forger_in_robot_1s_name_changes_nothing_and_is_counted_by_cause() {
     let before = iox_files();
     let run = format!("forger-{}", std::process::id());
     let json = std::env::temp_dir().join(format!("fedaif-forger-{}.json", std::process::id()));
-    let mut child = team(&run, &["--episodes", "300", "--json", json.to_str().unwrap()])
+    // Long enough (a few seconds) for the second robot 1's 2 s of retries to end while
+    // robot 1 still holds its stream.
+    const EPISODES: usize = 1500;
+    let episodes = EPISODES.to_string();
+    let mut child = team(&run, &["--episodes", &episodes, "--json", json.to_str().unwrap()])
         .stdout(Stdio::null())
         .spawn()
         .unwrap();
@@ -393,11 +397,9 @@ fn a_forger_in_robot_1s_name_changes_nothing_and_is_counted_by_cause() {
             assert!(Instant::now() < deadline, "the team did not subscribe");
             std::thread::sleep(Duration::from_millis(2));
         }
-        // A second robot 1 cannot take robot 1's stream while robot 1 holds it.
-        let second = Iox2::open(&run, Role::Robot(1), 3).map(|_| ()).map_err(|e| match e {
-            TransportError::PublisherTaken { party, holder, .. } => format!("{party}: {holder}"),
-            other => format!("another error: {other}"),
-        });
+        // A second robot 1 cannot take robot 1's stream while robot 1 holds it: tried
+        // once robot 1 has published (its publisher exists from then on).
+        let mut second = None;
         let mut published = 0u64;
         let mut forged_rounds = std::collections::BTreeSet::new();
         let deadline = Instant::now() + Duration::from_secs(120);
@@ -412,6 +414,17 @@ fn a_forger_in_robot_1s_name_changes_nothing_and_is_counted_by_cause() {
                 }
             })
             .unwrap();
+            if second.is_none() && !ahead.is_empty() {
+                // On a thread of its own: the refusal takes 2 s of retries, during which
+                // the tap must go on reading (a strict team fails on a full reader).
+                let run = run.clone();
+                second = Some(std::thread::spawn(move || {
+                    Iox2::open(&run, Role::Robot(1), 3).map(|_| ()).map_err(|e| match e {
+                        TransportError::PublisherTaken { party, holder, .. } => format!("{party}: {holder}"),
+                        other => format!("another error: {other}"),
+                    })
+                }));
+            }
             for round in ahead {
                 if forged_rounds.insert(round) {
                     let bytes = forged_block(round);
@@ -438,7 +451,11 @@ fn a_forger_in_robot_1s_name_changes_nothing_and_is_counted_by_cause() {
         (published, status, second)
     };
     assert!(status.success(), "{status}");
-    let holder = second.expect_err("a second publisher for robot 1's stream was created");
+    let holder = second
+        .expect("the tap saw a block of robot 1")
+        .join()
+        .expect("the second robot 1 did not panic")
+        .expect_err("a second publisher for robot 1's stream was created");
     assert!(holder.starts_with("robot 1: node \"fedaif-robot1-"), "{holder}");
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     std::fs::remove_file(&json).unwrap();
@@ -470,7 +487,7 @@ fn a_forger_in_robot_1s_name_changes_nothing_and_is_counted_by_cause() {
     let cfg = RsConfig::new(7, 8, 3);
     let a = Arm::parse("CF-CP-exact", None).unwrap();
     let episodes = report["episodes"].as_array().unwrap();
-    assert_eq!(episodes.len(), 300);
+    assert_eq!(episodes.len(), EPISODES);
     for ep in episodes {
         let trial = ep["trial"].as_u64().unwrap();
         let mut traces = Vec::new();

@@ -305,6 +305,43 @@ fn a_file_is_read_as_zenoh_reads_it() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// A tolerant team closes a link that holds a publisher up after a quarter of the phase
+/// timeout and a silent one after the phase timeout (bounded), unless the file says.
+#[test]
+fn a_tolerant_team_closes_stuck_links_sooner_unless_the_file_says() {
+    let key_close = "transport/link/tx/queue/congestion_control/block/wait_before_close";
+    let key_lease = "transport/link/tx/lease";
+    let strict = ZenohOptions::loopback(Duration::from_secs(3));
+    let c = strict.zenoh_config("r", Role::Robot(0)).expect("strict");
+    let default = zenoh::Config::default();
+    assert_eq!(json(&c, key_close), json(&default, key_close));
+    assert_eq!(json(&c, key_lease), json(&default, key_lease));
+    for (phase, close_us, lease_ms) in [(6.0, 1_500_000, 6000), (1.0, 500_000, 1000), (60.0, 5_000_000, 10_000)] {
+        let o = ZenohOptions {
+            tolerant_phase: Some(Duration::from_secs_f64(phase)),
+            ..strict.clone()
+        };
+        for role in [Role::World, Role::Robot(1)] {
+            let c = o.zenoh_config("r", role).expect("tolerant");
+            assert_eq!(json(&c, key_close), close_us, "phase {phase}");
+            assert_eq!(json(&c, key_lease), lease_ms, "phase {phase}");
+        }
+    }
+    let dir = std::env::temp_dir().join(format!("fedaif-zenoh-lease-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("z.json5");
+    std::fs::write(&file, "{ transport: { link: { tx: { lease: 4321 } } } }").unwrap();
+    let o = ZenohOptions {
+        config: Some(file),
+        tolerant_phase: Some(Duration::from_secs(6)),
+        ..strict
+    };
+    let c = o.zenoh_config("r", Role::Robot(0)).expect("with a file");
+    assert_eq!(json(&c, key_lease), 4321, "the file's lease stays");
+    assert_eq!(json(&c, key_close), 1_500_000);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn endpoints_without_host_and_port_are_refused() {
     let with = |e: &str| ZenohOptions {
