@@ -3,16 +3,17 @@
 //!
 //! - **Services** (all `[u8]` slice payloads, so one service carries a 7-byte and an
 //!   18 kB block alike; samples start 8-aligned): `fedaif/<run>/control/<i>` (world →
-//!   robot i), `fedaif/<run>/actions` (robots → world), and one block stream per party,
+//!   robot i), `fedaif/<run>/actions/<i>` (robot i → world), and one block stream per party,
 //!   `fedaif/<run>/blocks/world`, `.../blocks/robot<i>`, `.../blocks/tap<k>`, each read by
 //!   every other party (a tap reads the world's and the robots'). The run identifier
 //!   keeps two teams on one host apart.
-//! - **One publisher per stream**: a block stream admits one publisher, its owner's, so
-//!   no other process can publish on a robot's stream while that robot runs
-//!   ([`TransportError::PublisherTaken`] names the holder). Every received block carries
-//!   its [`Origin`]: the stream's party and the publisher's `UniquePublisherId`, which
-//!   receivers check against the publisher the world admitted (a robot's Hello names
-//!   it; the world's Roster messages announce them).
+//! - **One publisher per stream**: a block stream and a robot's actions stream admit one
+//!   publisher, its owner's, so no other process can publish on a robot's streams while
+//!   that robot runs ([`TransportError::PublisherTaken`] names the holder). Every
+//!   received block and action carries its [`Origin`]: the stream's party and the
+//!   publisher's `UniquePublisherId`, which receivers check against the publisher the
+//!   world admitted (a robot's Hello names its block publisher and arrives on its
+//!   actions stream; the world's Roster messages announce the block publishers).
 //! - **Zero copy**: a message is written once, in place, into a loaned sample, and read in
 //!   place from the received sample.
 //! - **Wake-ups**: every endpoint owns a doorbell event service `fedaif/<run>/bell/<name>`
@@ -329,11 +330,12 @@ fn try_publisher(
         .create()
 }
 
-/// The one publisher of `party`'s block stream. If another port holds the stream's only
+/// The one publisher of one of `party`'s streams (its blocks, a robot's actions). If
+/// another port holds the stream's only
 /// slot, it is either a dead predecessor (a restarted robot: removed with the dead nodes,
 /// then the slot is free) or a live process, which is named in the error after
 /// [`PUBLISHER_SLOT_WAIT`]: no second publisher can speak for a party.
-fn block_publisher(
+fn owned_publisher(
     svc: &Factory,
     party: Party,
     on_full: OnFull,
@@ -416,8 +418,8 @@ fn bell(
 enum Stream {
     /// The world's control stream to this robot.
     Control,
-    /// The robots' actions to the world.
-    Actions,
+    /// Robot i's actions (and Hellos, reports) to the world.
+    Actions(usize),
     /// A party's block stream.
     Blocks(Party),
 }
@@ -453,7 +455,7 @@ impl Stream {
     fn topic(self) -> Topic {
         match self {
             Stream::Control => Topic::Control,
-            Stream::Actions => Topic::Actions,
+            Stream::Actions(_) => Topic::Actions,
             Stream::Blocks(_) => Topic::Blocks,
         }
     }
@@ -461,7 +463,8 @@ impl Stream {
     /// The origin of a sample of this stream from publisher `id`.
     fn origin(self, id: u128) -> Origin {
         match self {
-            Stream::Control | Stream::Actions => Origin::Unchecked,
+            Stream::Control => Origin::Unchecked,
+            Stream::Actions(i) => Origin::Robot(i, id),
             Stream::Blocks(Party::World) => Origin::World(id),
             Stream::Blocks(Party::Robot(i)) => Origin::Robot(i, id),
             Stream::Blocks(Party::Tap(k)) => Origin::Observer(k, id),
@@ -558,7 +561,14 @@ impl Iox2 {
             Role::Robot(i) => vec![service(&format!("control/{i}"), 1, 1 + EXTRA_TAPS)?],
             Role::Tap(_) => Vec::new(),
         };
-        let actions = service("actions", team, 1 + EXTRA_TAPS)?;
+        // One actions stream per robot, with room for one publisher: the robot's.
+        let actions: Vec<(usize, Factory)> = match role {
+            Role::World => (0..team)
+                .map(|i| Ok((i, service(&format!("actions/{i}"), 1, 1 + EXTRA_TAPS)?)))
+                .collect::<Result<_, TransportError>>()?,
+            Role::Robot(i) => vec![(i, service(&format!("actions/{i}"), 1, 1 + EXTRA_TAPS)?)],
+            Role::Tap(_) => Vec::new(),
+        };
         // One block stream per party, with room for one publisher: its owner's.
         let block_service = |p: Party| service(&p.stream(), 1, sizing.block_ports());
         let me = Party::of(role);
@@ -568,7 +578,7 @@ impl Iox2 {
             .map(|p| Ok((p, block_service(p)?)))
             .collect::<Result<_, TransportError>>()?;
         let stall = Stall::default();
-        let block_publisher = block_publisher(&own_blocks, me, on_full, sizing.max_block, &stall)?;
+        let block_publisher = owned_publisher(&own_blocks, me, on_full, sizing.max_block, &stall)?;
         let control_publisher = |svc: &Factory| publisher(svc, on_full, sizing.max_control, &stall);
         // Subscribers carry the endpoint's name, so that a publisher that finds one stalled
         // can say whose it is.
@@ -581,16 +591,20 @@ impl Iox2 {
         };
         let mut publishers = vec![(Topic::Blocks, block_publisher)];
         let mut subscribers = Vec::new();
-        match role {
-            Role::World => subscribers.push((Stream::Actions, subscriber(&actions)?)),
-            Role::Robot(_) => {
-                publishers.push((Topic::Actions, control_publisher(&actions)?));
-                subscribers.push((Stream::Control, subscriber(&control[0])?));
-            }
-            Role::Tap(_) => {}
+        if let Role::Robot(i) = role {
+            let acts = owned_publisher(&actions[0].1, Party::Robot(i), on_full, sizing.max_control, &stall)?;
+            publishers.push((Topic::Actions, acts));
+            subscribers.push((Stream::Control, subscriber(&control[0])?));
         }
         for (p, svc) in &sources {
             subscribers.push((Stream::Blocks(*p), subscriber(svc)?));
+        }
+        // The world's subscribers to the robots' actions last: a robot says Hello as soon
+        // as it can, and this endpoint reads nothing until it is open.
+        if role == Role::World {
+            for (i, svc) in &actions {
+                subscribers.push((Stream::Actions(*i), subscriber(svc)?));
+            }
         }
         let bell_service = |who: &str| bell(&node, run, who, team, nodes);
         let control_publishers = match role {
@@ -615,7 +629,7 @@ impl Iox2 {
             services: control
                 .into_iter()
                 .map(|c| (Topic::Control, c))
-                .chain([(Topic::Actions, actions)])
+                .chain(actions.into_iter().map(|(_, f)| (Topic::Actions, f)))
                 .chain(sources.into_iter().map(|(_, f)| (Topic::Blocks, f)))
                 .collect(),
             own_blocks,
@@ -979,6 +993,51 @@ mod tests {
         }
         drop(first);
         Iox2::open(&run, Role::Robot(0), 2).expect("the stream is free once its publisher has gone");
+    }
+
+    /// A robot's actions stream has room for one publisher, the robot's: a process that
+    /// opens the service itself (not as robot 0) cannot add a publisher while robot 0
+    /// runs, and robot 0's actions reach the world as `Origin::Robot(0, id)`.
+    #[test]
+    fn a_robots_actions_stream_admits_only_the_robots_publisher() {
+        let run = format!("acts{}", std::process::id());
+        let mut world = Iox2::open(&run, Role::World, 2).expect("the world opens");
+        let mut robot = Iox2::open(&run, Role::Robot(0), 2).expect("robot 0 opens");
+        let node = NodeBuilder::new()
+            .name(&NodeName::new(&format!("fedaif-intruder-{run}")).unwrap())
+            .config(&config())
+            .create::<ipc::Service>()
+            .expect("a node");
+        let svc = pubsub(&node, &run, "actions/0", 1, 1 + EXTRA_TAPS, Sizing::team(2).nodes()).expect("the service");
+        match svc.publisher_builder().initial_max_slice_len(64).create() {
+            Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {}
+            Err(other) => panic!("refused for another reason: {other:?}"),
+            Ok(_) => panic!("a second publisher on robot 0's actions stream was created"),
+        }
+        robot
+            .publish(Topic::Actions, 8, &mut |b: &mut [u8]| {
+                b.fill(7);
+                Ok(())
+            })
+            .expect("publish");
+        let mut got = Vec::new();
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while got.is_empty() && Instant::now() < deadline {
+            world
+                .poll_from(Duration::from_millis(20), &mut |topic, origin, b| {
+                    got.push((topic, origin, b.to_vec()))
+                })
+                .expect("poll");
+        }
+        let Some((Topic::Actions, Origin::Robot(0, id), bytes)) = got.pop() else {
+            panic!("robot 0's action did not arrive as its own: {got:?}");
+        };
+        assert_eq!(bytes, vec![7; 8]);
+        assert_ne!(
+            Some(id),
+            robot.block_publisher(),
+            "its own publisher, not the block stream's"
+        );
     }
 
     /// Every block arrives with its stream and its publisher's id: a robot's as

@@ -221,7 +221,12 @@ impl<T: Testbed> Robot<'_, T> {
         self.spec.secret().sign_hello(id, &mut hello);
         let hello = Message::<T>::new(id, team, 0, Body::Hello(hello));
         let (round, start_rejoin) = loop {
-            send_ctl(t, &hello)?;
+            match send_ctl(t, &hello) {
+                // A world that is still opening its services (a large team takes seconds)
+                // reads nothing yet: go on saying Hello until the start-up timeout.
+                Err(TransportError::Stalled { .. }) => {}
+                r => r?,
+            }
             let inbox = &mut self.inbox;
             t.poll_from(Duration::from_millis(20), &mut |tp, o, b| inbox.take(tp, o, b))?;
             // Only the answer to this Hello: a Start of an earlier one (the world answers

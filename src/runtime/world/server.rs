@@ -91,8 +91,10 @@ impl<T: Testbed> Server<'_, T> {
         }
     }
 
-    /// Record the block publisher of robot `r`'s authentic Hello: admitted from now on.
+    /// Record the block publisher of robot `r`'s authentic Hello, and the actions
+    /// publisher it came from: admitted from now on.
     pub fn admit_publisher(&mut self, r: u16, hello: &Hello) {
+        self.w.admit_actions(r, hello.nonce);
         let id = u128::from_le_bytes(hello.publisher);
         if id != 0 {
             self.w.admit_publisher(r, id);

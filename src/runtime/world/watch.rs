@@ -38,7 +38,17 @@ pub(super) struct Watch<T: Testbed> {
     /// Every block publisher admitted for robot i (from its Hellos): blocks on robot i's
     /// stream from any other port are refused.
     pub publishers: Vec<Vec<u128>>,
+    /// The actions publisher of the process admitted for robot i (the one its Hello
+    /// came from): its other messages on robot i's actions stream from any other port are
+    /// refused. `None`: none admitted, or a transport without publisher ids.
+    pub actions_from: Vec<Option<u128>>,
+    /// The actions publisher each Hello came from, by (robot, nonce), until admitted.
+    hello_origins: BTreeMap<(u16, u64), u128>,
 }
+
+/// Hellos whose publishers [`Watch`] remembers until one is admitted (a forger may say
+/// Hello without end).
+const HELLO_ORIGINS_MAX: usize = 1024;
 
 impl<T: Testbed> Watch<T> {
     pub fn new(cfg: &T::Config, team: u16) -> Self {
@@ -61,7 +71,44 @@ impl<T: Testbed> Watch<T> {
             requests_seen: 0,
             hist: Histograms::new(),
             publishers: vec![Vec::new(); usize::from(team)],
+            actions_from: vec![None; usize::from(team)],
+            hello_origins: BTreeMap::new(),
         }
+    }
+
+    /// Admit, for robot `r`, the actions publisher its Hello of `nonce` came from.
+    pub fn admit_actions(&mut self, r: u16, nonce: u64) {
+        if let (Some(id), Some(slot)) = (
+            self.hello_origins.remove(&(r, nonce)),
+            self.actions_from.get_mut(usize::from(r)),
+        ) {
+            *slot = Some(id);
+        }
+    }
+
+    /// A control message from a robot: refused when it arrived on another robot's
+    /// actions stream, or on the robot's own from a port other than the admitted one
+    /// (Hellos excepted: they are how a process is admitted).
+    fn take_control(&mut self, origin: Origin, c: Message<T>) {
+        match origin {
+            Origin::Unchecked => {}
+            Origin::Robot(i, id) if i == usize::from(c.robot) => {
+                if let super::super::protocol::Body::Hello(h) = &c.body {
+                    if self.hello_origins.len() >= HELLO_ORIGINS_MAX {
+                        self.hello_origins.clear();
+                    }
+                    self.hello_origins.insert((c.robot, h.nonce), id);
+                } else if self.actions_from[i].is_some_and(|a| a != id) {
+                    self.rejected_control += 1;
+                    return;
+                }
+            }
+            _ => {
+                self.rejected_control += 1;
+                return;
+            }
+        }
+        self.control.push(c);
     }
 
     fn reject(&mut self, cause: &str) {
@@ -81,7 +128,7 @@ impl<T: Testbed> Watch<T> {
     pub fn take(&mut self, topic: Topic, origin: Origin, bytes: &[u8]) {
         match topic {
             Topic::Actions => match Message::<T>::decode(&self.cfg, self.team, bytes) {
-                Ok(c) => self.control.push(c),
+                Ok(c) => self.take_control(origin, c),
                 Err(_) => self.rejected_control += 1,
             },
             Topic::Blocks => self.take_block(origin, bytes),
@@ -181,5 +228,65 @@ impl<T: Testbed> Watch<T> {
         [BlockKind::Realized, BlockKind::ResourceRealized]
             .iter()
             .all(|k| self.archive.contains_key(&(round, sender, k.code())))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runtime::protocol::{Body, Hello};
+    use crate::testbed::rocksample::{Action, RockSample, RsConfig};
+
+    fn act(robot: u16) -> Vec<u8> {
+        Message::<RockSample>::new(
+            robot,
+            3,
+            0,
+            Body::Act {
+                t: 0,
+                action: Action::Idle,
+            },
+        )
+        .to_bytes()
+    }
+
+    fn hello(robot: u16, nonce: u64) -> Vec<u8> {
+        let h = Hello {
+            nonce,
+            fingerprint: 1,
+            pid: 2,
+            reserved: 0,
+            publisher: [0; 16],
+            mac: [0; 32],
+        };
+        Message::<RockSample>::new(robot, 3, 0, Body::Hello(h)).to_bytes()
+    }
+
+    /// On a robot's actions stream only that robot's messages count, and once a process
+    /// is admitted, only its publisher's: the rest is refused and counted.
+    #[test]
+    fn actions_count_only_from_the_robots_stream_and_its_admitted_publisher() {
+        let mut w = Watch::<RockSample>::new(&RsConfig::new(7, 8, 3), 3);
+        let (real, other) = (11u128, 22u128);
+        // Robot 2's message on robot 1's stream.
+        w.take(Topic::Actions, Origin::Robot(1, real), &act(2));
+        assert_eq!((w.control.len(), w.rejected_control), (0, 1));
+        // Before an admission any port of robot 1's stream is heard (its Hellos first).
+        w.take(Topic::Actions, Origin::Robot(1, real), &hello(1, 5));
+        w.take(Topic::Actions, Origin::Robot(1, other), &hello(1, 6));
+        assert_eq!(w.control.len(), 2);
+        w.admit_actions(1, 5);
+        assert_eq!(w.actions_from[1], Some(real));
+        w.take(Topic::Actions, Origin::Robot(1, other), &act(1));
+        assert_eq!((w.control.len(), w.rejected_control), (2, 2), "another port's act");
+        w.take(Topic::Actions, Origin::Robot(1, real), &act(1));
+        assert_eq!((w.control.len(), w.rejected_control), (3, 2), "the admitted port's act");
+        // A new process's Hello admitted in its turn: the old port is refused from then on.
+        w.admit_actions(1, 6);
+        w.take(Topic::Actions, Origin::Robot(1, real), &act(1));
+        assert_eq!((w.control.len(), w.rejected_control), (3, 3));
+        // A transport without publisher ids checks nothing.
+        w.take(Topic::Actions, Origin::Unchecked, &act(2));
+        assert_eq!(w.control.len(), 4);
     }
 }
