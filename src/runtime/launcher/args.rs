@@ -275,7 +275,8 @@ impl TeamArgs {
 }
 
 /// The start-up timeout of a team of `robots` when none is given: 20 s, or half a second
-/// per robot past 40 robots (a team of 64 starts in about 15 s on a 2-core machine).
+/// per robot past 40 robots (a team of 64 starts in 5 to 8 s on a 2-core machine, and
+/// start-up grows with the square of the team).
 pub fn default_startup_timeout(robots: usize) -> f64 {
     (0.5 * robots as f64).max(20.0)
 }
