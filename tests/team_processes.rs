@@ -484,35 +484,7 @@ fn a_forger_in_robot_1s_name_changes_nothing_and_is_counted_by_cause() {
     let robots = &report["resilience"]["robots"];
     assert_eq!(robots["rejected"].as_u64(), Some(0), "{robots}");
     // No belief changed: every episode equals the in-process run, bit for bit.
-    let cfg = RsConfig::new(7, 8, 3);
-    let a = Arm::parse("CF-CP-exact", None).unwrap();
-    let episodes = report["episodes"].as_array().unwrap();
-    assert_eq!(episodes.len(), EPISODES);
-    for ep in episodes {
-        let trial = ep["trial"].as_u64().unwrap();
-        let mut traces = Vec::new();
-        let m = run_trial_traced(&cfg, 3, trial, &a, &mut |r| traces.push(r.clone()));
-        assert_eq!(ep["reward"].as_f64().unwrap(), m.reward, "trial {trial}: reward");
-        for robot in 0..3 {
-            let want: Vec<String> = traces
-                .iter()
-                .flat_map(|r| r.actions.iter())
-                .filter(|(i, _, _)| *i == robot)
-                .map(|(_, t, a)| format!("{t}:{a:?}"))
-                .collect();
-            let got: Vec<String> = ep["actions"][robot]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_str().unwrap().to_string())
-                .collect();
-            assert_eq!(got, want, "trial {trial} robot {robot}: actions");
-            let eta = &traces.last().unwrap().eta[robot];
-            for (k, v) in ep["final_eta"][robot].as_array().unwrap().iter().enumerate() {
-                assert_eq!(v.as_f64().unwrap(), eta[k], "trial {trial} robot {robot} entry {k}");
-            }
-        }
-    }
+    common::assert_episodes_equal_in_process::<fedaif::testbed::rocksample::RockSample>(&report, EPISODES);
     assert_eq!(iox_files(), before, "iceoryx2 files left behind");
 }
 

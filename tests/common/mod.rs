@@ -270,6 +270,12 @@ pub fn pids_with(needle: &str) -> Vec<i32> {
 /// trials: rewards, every robot's actions, and the final natural parameters bit for bit.
 #[allow(dead_code)]
 pub fn assert_equals_in_process<T: fedaif::testbed::Testbed>(report: &serde_json::Value) {
+    assert_episodes_equal_in_process::<T>(report, 2);
+}
+
+/// [`assert_equals_in_process`] for a report of `episodes` episodes.
+#[allow(dead_code)]
+pub fn assert_episodes_equal_in_process<T: fedaif::testbed::Testbed>(report: &serde_json::Value, episodes: usize) {
     use fedaif::experiment::Arm;
     use fedaif::testbed::TestbedArgs;
     let cfg = T::configure(&TestbedArgs {
@@ -281,9 +287,9 @@ pub fn assert_equals_in_process<T: fedaif::testbed::Testbed>(report: &serde_json
     })
     .unwrap();
     let arm = Arm::parse("CF-CP-exact", None).unwrap();
-    let episodes = report["episodes"].as_array().unwrap();
-    assert_eq!(episodes.len(), 2, "{}", T::NAME);
-    for ep in episodes {
+    let reported = report["episodes"].as_array().unwrap();
+    assert_eq!(reported.len(), episodes, "{}", T::NAME);
+    for ep in reported {
         let trial = ep["trial"].as_u64().unwrap();
         let mut traces = Vec::new();
         let m = fedaif::round::run_trial_traced::<T>(&cfg, 3, trial, &arm, &mut |r| traces.push(r.clone()));
