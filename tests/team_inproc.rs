@@ -5,6 +5,7 @@ use std::time::Duration;
 
 use fedaif::experiment::rocksample::run_trial_traced;
 use fedaif::runtime::faults::{FaultConfig, Faulty};
+use fedaif::runtime::protocol::{Body, Kind, Message};
 use fedaif::runtime::{
     Fill, InProc, Origin, RuntimeError, TeamSpec, Topic, Transport, TransportError, run_robot, run_world,
 };
@@ -366,4 +367,143 @@ fn a_tolerant_world_whose_robots_all_died_waits_for_a_hello_then_says_the_team_i
         took >= Duration::from_millis(1500),
         "the world did not wait for a Hello: {took:?}"
     );
+}
+
+/// A robot's link that delivers every Start to the robot twice, the copy at the next
+/// poll (so the robot holds a spare Start of its admission, as when the world answers
+/// two of its Hellos), and is cut both ways from its `cut_at`-th poll for
+/// `cut_for`: the robot hears nothing and nothing it sends arrives.
+struct CutLink {
+    inner: InProc,
+    cfg: fedaif::testbed::rocksample::RsConfig,
+    /// A copy of the last Start, delivered again at the next poll.
+    spare: Option<Vec<u8>>,
+    /// The nonces of the Hellos the robot said, heard or not (one per admission it
+    /// asked for).
+    hellos: std::collections::BTreeSet<u64>,
+    polls: usize,
+    cut_at: usize,
+    cut_for: Duration,
+    cut_since: Option<std::time::Instant>,
+}
+
+impl CutLink {
+    fn cut(&mut self) -> bool {
+        if self.polls == self.cut_at && self.cut_since.is_none() {
+            self.cut_since = Some(std::time::Instant::now());
+        }
+        self.cut_since.is_some_and(|s| s.elapsed() < self.cut_for)
+    }
+}
+
+impl Transport for CutLink {
+    fn publish(&mut self, topic: Topic, len: usize, fill: &mut Fill<'_>) -> Result<(), TransportError> {
+        let mut bytes = vec![0; len];
+        fill(&mut bytes)?;
+        if let Ok(Message {
+            body: Body::Hello(h), ..
+        }) = Message::<RockSample>::decode(&self.cfg, 3, &bytes)
+        {
+            self.hellos.insert(h.nonce);
+        }
+        if self.cut() {
+            return Ok(());
+        }
+        self.inner.publish(topic, len, &mut |b| {
+            b.copy_from_slice(&bytes);
+            Ok(())
+        })
+    }
+
+    fn poll_from(
+        &mut self,
+        timeout: Duration,
+        on: &mut dyn FnMut(Topic, Origin, &[u8]),
+    ) -> Result<usize, TransportError> {
+        self.polls += 1;
+        let cut = self.cut();
+        if cut {
+            return self.inner.poll_from(timeout, &mut |_, _, _| {});
+        }
+        if let Some(b) = self.spare.take() {
+            on(Topic::Control, Origin::Unchecked, &b);
+        }
+        let (cfg, spare) = (&self.cfg, &mut self.spare);
+        self.inner.poll_from(timeout, &mut |topic, origin, b| {
+            on(topic, origin, b);
+            let start = |m: Message<RockSample>| m.kind() == Kind::Start;
+            if topic == Topic::Control && Message::decode(cfg, 3, b).is_ok_and(start) {
+                *spare = Some(b.to_vec());
+            }
+        })
+    }
+}
+
+/// A tolerant robot cut off for longer than its patience (three phase timeouts) says
+/// Hello again and is admitted again, although it holds a spare Start of its first
+/// admission (the world answers every Hello it hears): it takes only the Start that
+/// answers its latest Hello. After repair every belief is the centralized posterior.
+#[test]
+fn a_robot_cut_off_longer_than_its_patience_is_admitted_again() {
+    let spec = spec("CF-CP-exact", 3, 1_000_000)
+        .with(|s| {
+            s.tolerant = true;
+            // Long enough that no robot on a loaded machine gives up without the cut.
+            s.phase_timeout = Duration::from_secs(1);
+            s.wait = Duration::from_millis(30);
+        })
+        .unwrap();
+    let mut ends = InProc::team(&[
+        vec![Topic::Actions, Topic::Blocks],
+        vec![Topic::Control, Topic::Blocks],
+        vec![Topic::Control, Topic::Blocks],
+        vec![Topic::Control, Topic::Blocks],
+    ]);
+    let robots: Vec<InProc> = ends.drain(1..).collect();
+    let mut world_end = ends.pop().unwrap();
+    let (report, hellos) = std::thread::scope(|s| {
+        let handles: Vec<_> = robots
+            .into_iter()
+            .enumerate()
+            .map(|(i, t)| {
+                let spec = &spec;
+                s.spawn(move || {
+                    let mut link = CutLink {
+                        inner: t,
+                        cfg: *spec.config(),
+                        spare: None,
+                        hellos: Default::default(),
+                        polls: 0,
+                        cut_at: if i == 1 { 200 } else { usize::MAX },
+                        cut_for: Duration::from_millis(4500),
+                        cut_since: None,
+                    };
+                    run_robot(&mut link, spec, i).map(|_| link.hellos.len())
+                })
+            })
+            .collect();
+        let report =
+            fedaif::runtime::world::run_world_for(&mut world_end, &spec, Some(Duration::from_secs(10))).expect("world");
+        let hellos: Vec<usize> = handles.into_iter().map(|h| h.join().unwrap().expect("robot")).collect();
+        (report, hellos)
+    });
+    // Robot 1 asked to be admitted twice: at the start, and once when it gave up on the
+    // world during the cut (taking the spare Start, it would wait in vain and ask again).
+    assert_eq!(hellos[1], 2, "admissions robot 1 asked for");
+    assert!(report.resilience.crashes >= 1, "robot 1 was never presumed dead");
+    assert!(report.resilience.recoveries >= 1, "robot 1 was never admitted again");
+    let last = report.episodes.last().expect("episodes");
+    assert_eq!(
+        last.reported,
+        vec![0, 1, 2],
+        "robot 1 does not report in the last episode"
+    );
+    for e in &report.episodes {
+        assert!(e.max_deviation <= 1e-12, "trial {}: {}", e.trial, e.max_deviation);
+        assert!(
+            e.ledger_mismatch.is_empty() && e.improper.is_empty(),
+            "trial {}",
+            e.trial
+        );
+    }
 }
