@@ -259,6 +259,7 @@ fn hostile_blocks_are_dropped_counted_and_change_no_belief() {
     let before = iox_files();
     let run = format!("hostile-{}", std::process::id());
     let json = std::env::temp_dir().join(format!("fedaif-hostile-{}.json", std::process::id()));
+    let _removed = common::RemovedAtEnd(json.clone());
     let mut child = team(&run, &["--episodes", "300", "--json", json.to_str().unwrap()])
         .stdout(Stdio::null())
         .spawn()
@@ -370,6 +371,7 @@ fn a_forger_in_robot_1s_name_changes_nothing_and_is_counted_by_cause() {
     let before = iox_files();
     let run = format!("forger-{}", std::process::id());
     let json = std::env::temp_dir().join(format!("fedaif-forger-{}.json", std::process::id()));
+    let _removed = common::RemovedAtEnd(json.clone());
     // Long enough (a few seconds) for the second robot 1's 2 s of retries to end while
     // robot 1 still holds its stream.
     const EPISODES: usize = 1500;

@@ -323,3 +323,13 @@ pub fn assert_episodes_equal_in_process<T: fedaif::testbed::Testbed>(report: &se
         }
     }
 }
+
+/// A file removed when the guard goes out of scope, also when the test panics.
+#[allow(dead_code)]
+pub struct RemovedAtEnd(pub std::path::PathBuf);
+
+impl Drop for RemovedAtEnd {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
