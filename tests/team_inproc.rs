@@ -48,12 +48,17 @@ fn team_equals_in_process_experiment() {
     }
 }
 
-fn run_team_with_faults(spec: &Spec, faults: Option<FaultConfig>) -> fedaif::runtime::WorldReport {
+/// The in-process endpoints of a team of `robots`: the world's, and each robot's.
+fn team_ends(robots: usize) -> (InProc, Vec<InProc>) {
     let mut subs = vec![vec![Topic::Actions, Topic::Blocks]];
-    subs.extend((0..spec.robots()).map(|_| vec![Topic::Control, Topic::Blocks]));
+    subs.extend((0..robots).map(|_| vec![Topic::Control, Topic::Blocks]));
     let mut ends = InProc::team(&subs);
     let robots: Vec<InProc> = ends.drain(1..).collect();
-    let mut world_end = ends.pop().unwrap();
+    (ends.pop().unwrap(), robots)
+}
+
+fn run_team_with_faults(spec: &Spec, faults: Option<FaultConfig>) -> fedaif::runtime::WorldReport {
+    let (mut world_end, robots) = team_ends(spec.robots());
     std::thread::scope(|s| {
         let handles: Vec<_> = robots
             .into_iter()
@@ -316,13 +321,7 @@ fn a_tolerant_world_whose_robots_all_died_waits_for_a_hello_then_says_the_team_i
             s.startup_timeout = Duration::from_millis(1500);
         })
         .unwrap();
-    let mut ends = InProc::team(&[
-        vec![Topic::Actions, Topic::Blocks],
-        vec![Topic::Control, Topic::Blocks],
-        vec![Topic::Control, Topic::Blocks],
-    ]);
-    let robots: Vec<InProc> = ends.drain(1..).collect();
-    let mut world_end = ends.pop().unwrap();
+    let (mut world_end, robots) = team_ends(spec.robots());
     let began = std::time::Instant::now();
     let (world, robots) = std::thread::scope(|s| {
         let handles: Vec<_> = robots
@@ -453,14 +452,7 @@ fn a_robot_cut_off_longer_than_its_patience_is_admitted_again() {
             s.wait = Duration::from_millis(30);
         })
         .unwrap();
-    let mut ends = InProc::team(&[
-        vec![Topic::Actions, Topic::Blocks],
-        vec![Topic::Control, Topic::Blocks],
-        vec![Topic::Control, Topic::Blocks],
-        vec![Topic::Control, Topic::Blocks],
-    ]);
-    let robots: Vec<InProc> = ends.drain(1..).collect();
-    let mut world_end = ends.pop().unwrap();
+    let (mut world_end, robots) = team_ends(spec.robots());
     let (report, hellos) = std::thread::scope(|s| {
         let handles: Vec<_> = robots
             .into_iter()

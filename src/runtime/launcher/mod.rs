@@ -84,17 +84,14 @@ fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> Result<()> {
         }
         None => None,
     };
-    let (startup, spin) = (spec.startup_timeout(), args.team.spin());
+    let spin = args.team.spin();
     let mut t = net::open(
         &args.team.net,
         &args.run,
         Role::World,
         sizing(&spec),
         on_full(&spec),
-        net::Waits {
-            startup,
-            tolerant_phase: spec.tolerant().then(|| spec.phase_timeout()),
-        },
+        waits(&spec),
         spin,
     )
     .map_err(|source| LaunchError::Transport {
@@ -222,6 +219,15 @@ fn sizing<T: Testbed>(spec: &TeamSpec<T>) -> Sizing {
     }
 }
 
+/// The timeouts the transport needs: the start-up timeout, and a tolerant team's phase
+/// timeout.
+fn waits<T: Testbed>(spec: &TeamSpec<T>) -> net::Waits {
+    net::Waits {
+        startup: spec.startup_timeout(),
+        tolerant_phase: spec.tolerant().then(|| spec.phase_timeout()),
+    }
+}
+
 /// A tolerant team skips a stalled subscriber instead of failing.
 fn on_full<T: Testbed>(spec: &TeamSpec<T>) -> OnFull {
     if spec.tolerant() { OnFull::Skip } else { OnFull::Fail }
@@ -311,17 +317,14 @@ fn robot_for<T: Testbed>(args: &RobotArgs, spec: TeamSpec<T>) -> Result<()> {
     let faults = args.faults.config(&spec, args.id)?;
     start_trace(args.trace_dir.as_deref(), Some(args.id))?;
     let traced = args.trace_dir.is_some();
-    let (role, startup, spin) = (Role::Robot(args.id), spec.startup_timeout(), args.team.spin());
+    let (role, spin) = (Role::Robot(args.id), args.team.spin());
     let t = net::open(
         &args.team.net,
         &args.run,
         role,
         sizing(&spec),
         on_full(&spec),
-        net::Waits {
-            startup,
-            tolerant_phase: spec.tolerant().then(|| spec.phase_timeout()),
-        },
+        waits(&spec),
         spin,
     )
     .map_err(|source| LaunchError::Transport {
