@@ -1,17 +1,20 @@
 #!/usr/bin/env python3
-"""Tap a running fedaif team: subscribe to its block streams over iceoryx2 and decode blocks.
+"""Tap a running fedaif team: read its observer stream over iceoryx2 and decode blocks.
 
 Usage: python3 scripts/tap.py --run RUN [--count N] [--timeout S]
 
-Every party of a team publishes its blocks on a stream of its own: `fedaif/<RUN>/blocks/world`
-and `fedaif/<RUN>/blocks/robot<i>`. The tap opens (never creates) each of them under the
-fedaif iceoryx2 configuration (file prefix `fedaif_`), as one subscriber of the spare ones
-the team leaves for taps, and prints one line per block received: kind name, sender, round,
-count and the entries, decoded by `decode_block` of scripts/decode_block.py
-(docs/wire-format.md, "Reading a live team"). It exits after N blocks, after S seconds, or
-as soon as the team has ended (no stream has a publisher left), with status 0 if it decoded
-at least one block and 1 otherwise (2 if the streams cannot be opened). Needs
-`pip install iceoryx2==0.10.0`.
+The world of a team puts a copy of every block it reads (and of its own) on the observer
+stream `fedaif/<RUN>/observe`, each after a 32-byte header (sequence number, length, the
+stream it came from, the publisher's id; docs/wire-format.md, "Reading a live team").
+The tap opens (never creates) that stream under the fedaif iceoryx2 configuration (file
+prefix `fedaif_`), as one of its 4 subscribers, and prints one line per block: kind
+name, sender, round, count and the entries, decoded by `decode_block` of
+scripts/decode_block.py, and the stream it came from. The stream overwrites the oldest
+blocks of a tap that falls behind (it never holds the team up); the tap counts them from
+the gaps in the sequence numbers and says how many it lost. It exits after N blocks,
+after S seconds, or as soon as the team has ended (the world's publisher has gone), with
+status 0 if it decoded at least one block and 1 otherwise (2 if the stream cannot be
+opened). Needs `pip install iceoryx2==0.10.0`.
 """
 import argparse
 import ctypes
@@ -48,16 +51,18 @@ def fedaif_config():
     return cfg
 
 
-def open_blocks(node, run, party):
-    """Open the block stream of `party` (`world`, `robot<i>`, `tap<k>`) as it is: Rust's
-    `[u8]` slice (alignment 1).
+HEADER = 32  # OBSERVED_HEADER of src/runtime/iox2.rs
+
+
+def open_observe(node, run):
+    """Open the observer stream as it is: Rust's `[u8]` slice (alignment 1).
 
     `Slice[ctypes.c_uint8]` is a dynamic payload with type name "u8", size 1 (a slice of
     `ctypes.c_char` or `c_byte` would be "c_char"/"i8" and fail with IncompatibleTypes);
     the user header is "()" as on the Rust side. Only `open()` is used and no limit is
     requested, so a tap can neither create the service nor change it.
     """
-    name = iox2.ServiceName.new(f"fedaif/{run}/blocks/{party}")
+    name = iox2.ServiceName.new(f"fedaif/{run}/observe")
     return (
         node.service_builder(name)
         .publish_subscribe(iox2.Slice[ctypes.c_uint8])
@@ -65,8 +70,17 @@ def open_blocks(node, run, party):
     )
 
 
+def stream_name(code):
+    """The header's `stream` field: 0 the world, 1 + i robot i, 0x8000 + k tap k."""
+    if code == 0:
+        return "world"
+    if code & 0x8000:
+        return f"tap{code & 0x7FFF}"
+    return f"robot{code - 1}"
+
+
 def publishers(service):
-    """Publishers connected to the service now (one at most: the stream's owner)."""
+    """Publishers connected to the service now (one at most: the world's)."""
     n = service.dynamic_config.number_of_publishers
     return n() if callable(n) else n
 
@@ -86,68 +100,57 @@ def main():
     )
     node.wait(NOW)  # installs iceoryx2's SIGINT/SIGTERM handler (until then SIGTERM kills)
     deadline = time.monotonic() + args.timeout
-    # The first party of a team to start creates every stream, the observers' (`tap0` to
-    # `tap3`) last: once `tap0` is there, the world's and every robot's are too.
     while True:
         try:
-            open_blocks(node, args.run, "tap0")
+            service = open_observe(node, args.run)
             break
         except iox2.PublishSubscribeOpenError as e:
             # The team may still be starting: retry until the deadline.
             if time.monotonic() >= deadline:
-                print(f"tap: cannot open fedaif/{args.run}/blocks/tap0: {e!r}", file=sys.stderr)
+                print(f"tap: cannot open fedaif/{args.run}/observe: {e!r}", file=sys.stderr)
                 return 2
             time.sleep(0.1)
-    services = [("world", open_blocks(node, args.run, "world"))]
-    while True:
-        party = f"robot{len(services) - 1}"
-        try:
-            services.append((party, open_blocks(node, args.run, party)))
-        except iox2.PublishSubscribeOpenError:
-            break  # past the last robot of the team
-    subscribers = []
     try:
-        for party, service in services:
-            # One of the spare subscribers the team leaves for taps (buffer: the
-            # service's 64 samples).
-            subscribers.append(service.subscriber_builder().create())
+        subscriber = service.subscriber_builder().create()
     except iox2.SubscriberCreateError as e:
-        print(f"tap: no subscriber slot on fedaif/{args.run}/blocks/{party}: {e!r}", file=sys.stderr)
-        for sub in subscribers:
-            sub.delete()
+        print(f"tap: no subscriber slot on fedaif/{args.run}/observe: {e!r}", file=sys.stderr)
         return 2
-    print(f"tap: reading {len(services)} streams (the world and {len(services) - 1} robots)", file=sys.stderr)
+    print(f"tap: reading fedaif/{args.run}/observe", file=sys.stderr)
 
-    decoded = bad = 0
-    seen_publishers = False
-    next_stream = 0
+    decoded = bad = lost = 0
+    expected = None  # the next sequence number: losses count from the first block read
+    seen_publisher = False
     try:
         while time.monotonic() < deadline and not (args.count and decoded >= args.count):
-            sample = None
-            for k in range(len(subscribers)):  # round robin: no stream starves the others
-                j = (next_stream + k) % len(subscribers)
-                sample = subscribers[j].receive()
-                if sample is not None:
-                    next_stream = j + 1
-                    break
+            sample = subscriber.receive()
             if sample is None:
-                live = sum(publishers(service) for _, service in services)
-                if live > 0:
-                    seen_publishers = True
-                elif seen_publishers:  # not before the team's first publisher is up
-                    print("tap: the team has ended (no publisher left)", file=sys.stderr)
+                if publishers(service) > 0:
+                    seen_publisher = True
+                elif seen_publisher:  # not before the world is up
+                    print("tap: the team has ended (the world has gone)", file=sys.stderr)
                     break
                 node.wait(POLL)  # raises NodeWaitFailure on SIGINT/SIGTERM
                 continue
+            seen_publisher = True
             buf = bytes(sample.payload().as_memory_view())
-            # Return the sample at once: the service lets a subscriber borrow only 2, and
-            # with safe overflow off a full tap buffer makes the team's publishers wait.
-            sample.delete()
+            sample.delete()  # return it at once: a subscriber may borrow only 2
+            if len(buf) < HEADER:
+                bad += 1
+                print(f"tap: a sample of {len(buf)} bytes has no header", file=sys.stderr)
+                continue
+            seq, length, code = struct.unpack_from("<QIH", buf, 0)
+            if expected is not None and seq > expected:
+                lost += seq - expected
+                print(f"tap: lost {seq - expected} blocks (this tap fell behind; the team was not held up)",
+                      file=sys.stderr)
+            expected = seq + 1
+            block = buf[HEADER:HEADER + length]
             try:
-                head, entries = decode_block(buf)
+                head, entries = decode_block(block)
             except (ValueError, struct.error) as e:
                 bad += 1
-                print(f"tap: undecodable block ({len(buf)} bytes): {e}", file=sys.stderr)
+                print(f"tap: undecodable block ({len(block)} bytes) from {stream_name(code)}: {e}",
+                      file=sys.stderr)
                 continue
             decoded += 1
             if decoded % 64 == 0:
@@ -156,15 +159,14 @@ def main():
             body = " ".join(f"{i}:{v!r}" for i, v in entries)
             print(
                 f"{kind} sender={head['sender']} round={head['round']} "
-                f"count={head['count']} entries=[{body}]",
+                f"count={head['count']} entries=[{body}] from={stream_name(code)}",
                 flush=True,
             )
     except iox2.NodeWaitFailure:
         print("tap: interrupted", file=sys.stderr)
     finally:
-        for sub in subscribers:
-            sub.delete()  # leave the team's subscriber slots free again
-    print(f"tap: decoded {decoded} blocks, {bad} undecodable", file=sys.stderr)
+        subscriber.delete()  # leave the observer slot free again
+    print(f"tap: decoded {decoded} blocks, {bad} undecodable, lost {lost} (fell behind)", file=sys.stderr)
     return 0 if decoded > 0 else 1
 
 

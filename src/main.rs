@@ -45,6 +45,10 @@ enum Command {
     /// belief is the centralized posterior after repair; the last line is `soak PASS` or
     /// `soak FAIL` with the checks that failed.
     Soak(fedaif::runtime::launcher::SoakArgs),
+    /// Print the blocks of a running team as they pass (one line each), read from the
+    /// world's observer stream: a tap never holds the team up; one that falls behind
+    /// loses the oldest blocks and says how many. Up to 4 taps at once.
+    Tap(fedaif::runtime::launcher::TapArgs),
     /// Write DIR/report.html, one self-contained page (figures embedded, no network
     /// needed to view it), and the figures as PNG and SVG in DIR/figures, from a report
     /// directory that `fedaif team --out DIR`, `fedaif soak --out DIR` or
@@ -615,6 +619,7 @@ fn run() -> anyhow::Result<ExitCode> {
         Command::World(args) => fedaif::runtime::launcher::world_main(&args)?,
         Command::Robot(args) => fedaif::runtime::launcher::robot_main(&args)?,
         Command::Soak(args) => return Ok(fedaif::runtime::launcher::soak_main(&args)?),
+        Command::Tap(args) => return Ok(fedaif::runtime::launcher::tap_main(&args)?),
         Command::Report { dir } => {
             let page = fedaif::report::write(&dir)?;
             println!("wrote {}", page.display());

@@ -62,6 +62,7 @@ fn spec() -> &'static Spec {
             encoding: Encoding::F64,
             startup_timeout: Duration::from_secs(5),
             phase_timeout: Duration::from_secs(5),
+            phases: Default::default(),
             tolerant: false,
             wait: Duration::from_millis(100),
         })
@@ -265,6 +266,17 @@ fn report() -> impl Strategy<Value = Report> {
     })
 }
 
+/// A manifest with a digest pair (made from `d`) for each robot seen.
+fn manifest(replay: bool, seen: Vec<bool>, d: u8) -> Body<RockSample> {
+    let digests = seen
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| **s)
+        .map(|(r, _)| [[d ^ r as u8; 16], [d.wrapping_add(r as u8); 16]])
+        .collect();
+    Body::Manifest(Manifest { replay, seen, digests })
+}
+
 /// Any body, with fields a decoder accepts; `t` over the episode and a little past it.
 fn body() -> impl Strategy<Value = Body<RockSample>> {
     let t = 0..horizon() + 10;
@@ -294,8 +306,8 @@ fn body() -> impl Strategy<Value = Body<RockSample>> {
         any::<bool>().prop_map(|last| Body::Shutdown { last }),
         report().prop_map(Body::Bye),
         Just(Body::Ready),
-        (any::<bool>(), vec(any::<bool>(), ROBOTS))
-            .prop_map(|(replay, seen)| Body::Manifest(Manifest { replay, seen })),
+        (any::<bool>(), vec(any::<bool>(), ROBOTS), any::<u8>())
+            .prop_map(|(replay, seen, d)| manifest(replay, seen, d)),
     ]
 }
 
@@ -398,8 +410,8 @@ fn misfit() -> impl Strategy<Value = Injection> {
                     state
                 })
             )),
-            (outside.clone(), any::<bool>(), vec(any::<bool>(), ROBOTS))
-                .prop_map(|(round, replay, seen)| (round, Body::Manifest(Manifest { replay, seen }))),
+            (outside.clone(), any::<bool>(), vec(any::<bool>(), ROBOTS), any::<u8>())
+                .prop_map(|(round, replay, seen, d)| (round, manifest(replay, seen, d))),
             (any_round.clone(), body()).prop_filter_map("robot-to-world kinds", |(round, b)| matches!(
                 b,
                 Body::Hello(_) | Body::Act { .. } | Body::RoundDone(_) | Body::Bye(_) | Body::Ready

@@ -52,6 +52,7 @@ impl Visit for Equivalence {
                 encoding: Encoding::F64,
                 startup_timeout: Duration::from_secs(5),
                 phase_timeout: Duration::from_secs(5),
+                phases: Default::default(),
                 tolerant: false,
                 wait: Duration::from_millis(100),
             })

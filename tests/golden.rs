@@ -88,6 +88,7 @@ fn spec(arm: &str) -> TeamSpec<RockSample> {
         encoding: Encoding::F64,
         startup_timeout: Duration::from_secs(20),
         phase_timeout: Duration::from_secs(20),
+        phases: Default::default(),
         tolerant: false,
         wait: Duration::from_millis(100),
     })

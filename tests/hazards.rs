@@ -30,6 +30,7 @@ fn settings(config: RsConfig, arm: &str, episodes: u64) -> TeamSettings<RsConfig
         encoding: Encoding::F64,
         startup_timeout: Duration::from_secs(5),
         phase_timeout: Duration::from_secs(5),
+        phases: Default::default(),
         tolerant: false,
         wait: Duration::from_millis(100),
     }

@@ -226,6 +226,7 @@ fn the_geometric_baselines_are_refused_for_a_team() {
             encoding: fedaif::wire::Encoding::F64,
             startup_timeout: std::time::Duration::from_secs(1),
             phase_timeout: std::time::Duration::from_secs(1),
+            phases: Default::default(),
             tolerant: false,
             wait: std::time::Duration::from_millis(10),
         })

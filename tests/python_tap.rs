@@ -79,8 +79,13 @@ impl Drop for Team {
     }
 }
 
-/// Check one line of the tap's output: `KIND sender=S round=R count=N entries=[i:v ...]`.
+/// Check one line of a tap's output (`scripts/tap.py` and `fedaif tap` print the same):
+/// `KIND sender=S round=R count=N entries=[i:v ...] from=STREAM`.
 fn check_line(line: &str) -> Result<(), String> {
+    let (line, stream) = line.rsplit_once(" from=").ok_or("no from=")?;
+    if !(stream == "world" || ["robot0", "robot1", "robot2"].contains(&stream)) {
+        return Err(format!("from={stream}: not the world or one of the 3 robots"));
+    }
     let (kind, rest) = line.split_once(' ').ok_or("no fields")?;
     if !KINDS.contains(&kind) {
         return Err(format!("unknown kind {kind:?}"));
@@ -167,6 +172,19 @@ fn the_python_tap_decodes_a_live_teams_blocks() {
     for line in &lines {
         if let Err(e) = check_line(line) {
             panic!("bad tap line {line:?}: {e}");
+        }
+    }
+
+    // `fedaif tap` prints the same lines.
+    let mut rust_tap = Command::new(env!("CARGO_BIN_EXE_fedaif"));
+    rust_tap.args(["tap", "--run", &run, "--count", "20", "--timeout", "20"]);
+    let (status, out) = run_with_deadline(rust_tap, Duration::from_secs(40), "fedaif tap");
+    assert!(status.success(), "fedaif tap failed ({status}); output:\n{out}");
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(lines.len(), 20, "{out}");
+    for line in &lines {
+        if let Err(e) = check_line(line) {
+            panic!("bad `fedaif tap` line {line:?}: {e}");
         }
     }
 

@@ -124,6 +124,7 @@ fn lost_late_duplicated_blocks_are_repaired() {
             dup: 0.1,
             reorder: true,
             seed,
+            corrupt_relays: false,
         };
         let r = run_team_with_faults(&spec, Some(faults));
         assert_eq!(r.episodes.len(), 3);

@@ -31,6 +31,7 @@ fn kill(pid: i32, sig: i32) {
     let _ = Command::new("kill")
         .arg(format!("-{sig}"))
         .arg(pid.to_string())
+        .stderr(Stdio::null())
         .status();
 }
 
@@ -638,6 +639,151 @@ fn foraging_soaks_repair_to_the_centralized_posterior() {
     soak_check(&["--testbed", "foraging", "--variant", "dirichlet"], "0.2", "5", 3);
 }
 
+/// A forged retransmission over real processes: robot 0 is an insider (it holds the
+/// run's secret and its own publisher) that lies whenever it repairs, republishing its
+/// teammates' realized blocks with one value changed. Its copies carry the right ids and
+/// come from an admitted publisher, so only their content gives them away: the digests
+/// of the world's manifest. Robots 1 and 2 refuse them (counted as forged relays), the
+/// world refuses them (ForgedRelay, and nothing else), and every belief still ends at
+/// the centralized posterior, bit for bit across the team.
+#[test]
+fn retransmissions_changed_by_a_lying_robot_are_refused_by_their_digest() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iox_files();
+    let run = format!("liar-{}", std::process::id());
+    let json = std::env::temp_dir().join(format!("fedaif-liar-{}.json", std::process::id()));
+    let _removed = common::RemovedAtEnd(json.clone());
+    let mut child = Command::new(exe())
+        .args([
+            "soak",
+            "--run",
+            &run,
+            "--robots",
+            "3",
+            "--seed",
+            "5",
+            "--minutes",
+            "0.2",
+        ])
+        .args(["--drop", "0.3", "--corrupt-relays", "0", "--phase-timeout", "3"])
+        .args(["--json", json.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let status = wait_with_deadline(&mut child, Duration::from_secs(60), "the soak");
+    let mut out = String::new();
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stdout.as_mut().unwrap(), &mut out).unwrap();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(status.success(), "{status}\n{out}\n{err}");
+    // Robot 0 says at each episode's end how many blocks it has changed so far.
+    let lies: u64 = err
+        .lines()
+        .filter_map(|l| l.split("robot 0: republished ").nth(1))
+        .filter_map(|l| l.split(' ').next()?.parse().ok())
+        .max()
+        .unwrap_or_else(|| panic!("robot 0 did not say how often it lied: {err}"));
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(r["failures"].as_array().unwrap().len(), 0, "{}", r["failures"]);
+    let res = &r["resilience"];
+    assert!(res["robots"]["retransmitted"].as_u64().unwrap() > 0, "{res}");
+    // The teammates refused robot 0's copies; robot 0 got only honest ones.
+    let by_robot: Vec<u64> = res["forged_relays_by_robot"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .collect();
+    assert_eq!(by_robot.len(), 3);
+    assert_eq!(by_robot[0], 0, "{by_robot:?}");
+    assert!(by_robot[1] + by_robot[2] >= 1, "{by_robot:?} of {lies} lies");
+    assert!(by_robot[1] + by_robot[2] <= 2 * lies, "{by_robot:?} of {lies} lies");
+    assert_eq!(res["robots"]["rejected"].as_u64(), Some(0), "{res}");
+    // The world read them on robot 0's stream and refused them by cause, and nothing else.
+    let causes = r["rejected_by_cause"].as_object().unwrap();
+    let at_world = causes.get("ForgedRelay").and_then(|v| v.as_u64()).unwrap_or(0);
+    assert!(at_world >= 1 && at_world <= lies, "{at_world} of {lies}: {causes:?}");
+    assert_eq!(causes.len(), 1, "only the lies are refused: {causes:?}");
+    let episodes = r["episodes"].as_array().unwrap();
+    assert!(episodes.len() >= 3, "{} episodes", episodes.len());
+    for ep in episodes {
+        let dev = ep["max_deviation"].as_f64().unwrap();
+        assert!(dev <= 1e-12, "trial {}: deviation {dev}", ep["trial"]);
+        let etas = ep["final_eta"].as_array().unwrap();
+        assert!(etas.iter().all(|e| e == &etas[0]), "trial {}", ep["trial"]);
+    }
+    assert!(pids_with(&format!("--run {run}")).is_empty(), "processes left running");
+    assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}
+
+/// Continues and stops a stopped process when the test ends, passed or failed: SIGTERM
+/// (it removes its files), SIGKILL if it is still there after 5 s.
+struct Stopped(i32);
+
+impl Drop for Stopped {
+    fn drop(&mut self) {
+        kill(self.0, 15);
+        kill(self.0, 18); // SIGCONT
+        let alive = || Path::new(&format!("/proc/{}", self.0)).exists();
+        let grace = Instant::now() + Duration::from_secs(5);
+        while alive() && Instant::now() < grace {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        kill(self.0, 9);
+    }
+}
+
+/// A phase's own timeout is the one that counts: a strict team whose --phase-timeout
+/// is 60 s but whose act, fusion, round and repair phases may take 1 to 4 s (only the
+/// commit phase keeps 60 s), with robot 1 stopped (SIGSTOP) at a random moment of the
+/// run. Whatever phase the team was in, the run fails within seconds naming that
+/// phase's timeout (with one timeout for every phase it would wait 60 s), and every
+/// process stops and leaves no iceoryx2 files.
+#[test]
+fn a_stopped_robot_fails_a_strict_run_after_the_timeout_of_its_phase() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iox_files();
+    let run = format!("phase-{}", std::process::id());
+    let mut child = team(&run, &["--episodes", "1000000", "--phase-timeout", "60"])
+        .args(["--timeout", "act=1", "--timeout", "fusion=2"])
+        .args(["--timeout", "round=3", "--timeout", "repair=4"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_team(&run, 5);
+    std::thread::sleep(Duration::from_millis(500));
+    let robot = pids_with(&format!("robot --run {run} --id 1"));
+    assert_eq!(robot.len(), 1, "robot 1 of run {run}: {robot:?}");
+    let _stopped = Stopped(robot[0]);
+    assert!(child.try_wait().unwrap().is_none(), "the team ended before the stop");
+    let stopped_at = Instant::now();
+    kill(robot[0], 19); // SIGSTOP
+    let status = wait_with_deadline(&mut child, Duration::from_secs(30), "the team with a stopped robot");
+    let took = stopped_at.elapsed();
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    println!("the run failed {took:?} after the stop:\n{err}");
+    assert!(!status.success(), "a strict run with a stopped robot succeeded: {err}");
+    // The world gives up on the actions (robot 1's, or its teammates' too, when they
+    // were waiting for robot 1's anticipated message), or the world or a robot on
+    // robot 1's realized message or end-of-episode report, whichever comes first.
+    assert!(
+        ["(the act timeout)", "(the fusion timeout)", "(fusion phase)"]
+            .iter()
+            .any(|t| err.contains(t)),
+        "the failure does not name the act or the fusion timeout: {err}"
+    );
+    assert!(took < Duration::from_secs(20), "{took:?}: {err}");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !pids_with(&format!("--run {run}")).is_empty() {
+        assert!(Instant::now() < deadline, "processes left running");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}
+
 /// Results are never lost at the end of a run: `--json` into a path that cannot be
 /// written (under a regular file) is refused before any process starts, naming the path;
 /// `--json` into a directory that does not exist yet creates it and writes the results.
@@ -1184,5 +1330,111 @@ fn a_termination_request_followed_by_another_signal_is_not_lost() {
     kill(child.id() as i32, 15);
     let _ = wait_with_deadline(&mut child, Duration::from_secs(30), "the team");
     assert!(took < Duration::from_secs(5), "the robot took {took:?} to stop");
+    assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}
+
+/// A tap the test stopped: killed (which a stopped process also obeys) if the test
+/// panics before it has ended.
+struct StoppedTap(Option<std::process::Child>);
+
+impl Drop for StoppedTap {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// An observer cannot hold up a team: a `fedaif tap` stopped with SIGSTOP for 30 s in
+/// the middle of a strict team's run. The team goes on at the speed it had before the
+/// stop (measured by a second observer in this test), finishes, and exits 0; the tap,
+/// continued, says how many blocks it lost and reads on to the team's end.
+#[test]
+fn a_tap_stopped_for_30_s_does_not_hold_up_a_strict_team() {
+    use fedaif::runtime::iox2::Observer;
+
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iox_files();
+    // The team's usual speed on this machine, from a short run without taps.
+    let start = Instant::now();
+    let mut base = team(&format!("tapbase-{}", std::process::id()), &["--episodes", "200"])
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    assert!(wait_with_deadline(&mut base, Duration::from_secs(60), "the baseline team").success());
+    let per_episode = start.elapsed().as_secs_f64() / 200.0;
+    // Long enough to outlast the stop by about 15 s.
+    let episodes = ((45.0 / per_episode) as usize).clamp(400, 200_000);
+    let run = format!("tapstop-{}", std::process::id());
+    let started = Instant::now();
+    let mut child = team(&run, &["--episodes", &episodes.to_string()])
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_team(&run, 5);
+    let mut watcher = Observer::open(&run, Duration::from_secs(20)).expect("the test's observer");
+    let mut tap = StoppedTap(Some(
+        Command::new(exe())
+            .args(["tap", "--run", &run, "--timeout", "300"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    ));
+    let tap_pid = tap.0.as_ref().unwrap().id() as i32;
+    let stderr = tap.0.as_mut().unwrap().stderr.take().unwrap();
+    let said = std::thread::spawn(move || std::io::read_to_string(stderr).unwrap_or_default());
+    // Count the blocks the team publishes in a window (the test's own observer reads on).
+    let mut count_for = |d: Duration| {
+        let (until, mut n) = (Instant::now() + d, 0u64);
+        while Instant::now() < until {
+            if watcher
+                .next(Duration::from_millis(20))
+                .expect("the test's observer reads")
+                .is_some()
+            {
+                n += 1;
+            }
+        }
+        n as f64 / d.as_secs_f64()
+    };
+    let with_tap = count_for(Duration::from_secs(3));
+    kill(tap_pid, 19); // SIGSTOP
+    let stopped_at = Instant::now();
+    let while_stopped = count_for(Duration::from_secs(30));
+    let team_running = child.try_wait().unwrap().is_none();
+    kill(tap_pid, 18); // SIGCONT
+    let status = wait_with_deadline(&mut child, Duration::from_secs(240), "the team");
+    let took = started.elapsed().as_secs_f64();
+    let tap_status = wait_with_deadline(tap.0.as_mut().unwrap(), Duration::from_secs(30), "the tap");
+    tap.0 = None;
+    let said = said.join().unwrap();
+    let expected = per_episode * episodes as f64;
+    println!(
+        "blocks/s with the tap reading {with_tap:.0}, while it was stopped {while_stopped:.0}; \
+         {episodes} episodes in {took:.1} s ({expected:.1} s at the baseline's speed); the tap: {}",
+        said.lines().last().unwrap_or("")
+    );
+    assert!(status.success(), "the team failed: {status}");
+    assert!(
+        team_running,
+        "the team ended within {:?} of the stop",
+        stopped_at.elapsed()
+    );
+    assert!(with_tap > 0.0, "the test's observer saw nothing");
+    assert!(
+        while_stopped >= 0.5 * with_tap,
+        "the team slowed from {with_tap:.0} to {while_stopped:.0} blocks/s while the tap was stopped"
+    );
+    assert!(took < 2.0 * expected + 15.0, "{took:.1} s against {expected:.1} s");
+    assert!(tap_status.success(), "the tap: {tap_status}: {said}");
+    let lost: u64 = said
+        .lines()
+        .filter_map(|l| l.strip_prefix("tap: lost ")?.split(' ').next()?.parse::<u64>().ok())
+        .sum();
+    assert!(lost > 0, "a tap stopped for 30 s lost nothing? {said}");
+    assert!(said.contains("the team has ended"), "{said}");
+    drop(watcher);
     assert_eq!(iox_files(), before, "iceoryx2 files left behind");
 }

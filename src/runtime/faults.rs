@@ -14,8 +14,9 @@ use std::time::Duration;
 use rand::Rng;
 
 use super::transport::{Addressee, Fill, Origin, Topic, Transport, TransportError};
+use crate::family::SparseVec;
 use crate::rng::{Purpose, stream};
-use crate::wire;
+use crate::wire::{self, BlockKind};
 
 /// What to inject on each link.
 #[derive(Debug, Clone, PartialEq)]
@@ -36,6 +37,11 @@ pub struct FaultConfig {
     pub reorder: bool,
     /// Seed of the fault decisions.
     pub seed: u64,
+    /// Whether this endpoint lies when it republishes: every realized block it publishes
+    /// in a teammate's name (a repair answer) goes out with one value changed. A robot
+    /// with this fault is an insider that holds the run's secret and its own publisher;
+    /// receivers must refuse its copies by their digest (the world's manifest).
+    pub corrupt_relays: bool,
 }
 
 impl FaultConfig {
@@ -49,6 +55,7 @@ impl FaultConfig {
             dup: 0.0,
             reorder: false,
             seed: 0,
+            corrupt_relays: false,
         }
     }
 }
@@ -66,6 +73,8 @@ pub struct FaultStats {
     pub duplicated: u64,
     /// Polls whose blocks were shuffled.
     pub reordered: u64,
+    /// Republished blocks sent with a changed value ([`FaultConfig::corrupt_relays`]).
+    pub corrupted: u64,
 }
 
 /// A transport whose incoming blocks suffer the configured faults.
@@ -138,11 +147,56 @@ impl<T: Transport> Faulty<T> {
         }
         (lost, delayed, duplicated)
     }
+
+    /// The lie of [`FaultConfig::corrupt_relays`]: a realized piece of a teammate's,
+    /// re-encoded with its first value changed (`None`: `bytes` is not such a block).
+    fn corrupted(&self, bytes: &[u8]) -> Option<Vec<u8>> {
+        let view = wire::decode(bytes).ok()?;
+        let meta = view.meta();
+        let relayed = u32::from(meta.sender) != self.receiver;
+        if !relayed || !matches!(meta.kind, BlockKind::Realized | BlockKind::ResourceRealized) || view.is_empty() {
+            return None;
+        }
+        let (idx, mut val): (Vec<u32>, Vec<f64>) = view.iter().unzip();
+        // Still a valid increment of every family (a count stays a count).
+        val[0] += 1.0;
+        wire::encode(&meta, &SparseVec::from_parts(idx, val).ok()?).ok()
+    }
+
+    /// Publish through `inner`, with the lie of [`FaultConfig::corrupt_relays`] applied.
+    fn publish_with(
+        &mut self,
+        topic: Topic,
+        to: Option<&[Addressee]>,
+        len: usize,
+        fill: &mut Fill<'_>,
+    ) -> Result<(), TransportError> {
+        if topic != Topic::Blocks || !self.cfg.corrupt_relays {
+            return match to {
+                Some(to) => self.inner.publish_to(topic, to, len, fill),
+                None => self.inner.publish(topic, len, fill),
+            };
+        }
+        let mut bytes = vec![0u8; len];
+        fill(&mut bytes)?;
+        if let Some(lie) = self.corrupted(&bytes) {
+            self.stats.corrupted += 1;
+            bytes = lie;
+        }
+        let mut copy = |b: &mut [u8]| {
+            b.copy_from_slice(&bytes);
+            Ok(())
+        };
+        match to {
+            Some(to) => self.inner.publish_to(topic, to, bytes.len(), &mut copy),
+            None => self.inner.publish(topic, bytes.len(), &mut copy),
+        }
+    }
 }
 
 impl<T: Transport> Transport for Faulty<T> {
     fn publish(&mut self, topic: Topic, len: usize, fill: &mut Fill<'_>) -> Result<(), TransportError> {
-        self.inner.publish(topic, len, fill)
+        self.publish_with(topic, None, len, fill)
     }
 
     fn publish_to(
@@ -152,7 +206,7 @@ impl<T: Transport> Transport for Faulty<T> {
         len: usize,
         fill: &mut Fill<'_>,
     ) -> Result<(), TransportError> {
-        self.inner.publish_to(topic, to, len, fill)
+        self.publish_with(topic, Some(to), len, fill)
     }
 
     fn poll_from(
@@ -288,6 +342,7 @@ mod tests {
             dup: 0.1,
             reorder: true,
             seed: 42,
+            corrupt_relays: false,
         };
         let (a, sa) = run(cfg.clone());
         let (b, sb) = run(cfg.clone());
@@ -304,6 +359,59 @@ mod tests {
         assert_eq!(a.len() as u64, sa.seen - sa.dropped + sa.duplicated);
         // Delayed blocks arrive after blocks of later rounds.
         assert!(a.windows(2).any(|w| w[1].1 + 1 < w[0].1), "no block arrived late");
+    }
+
+    /// A liar changes exactly the realized pieces it republishes in a teammate's name:
+    /// its own blocks, anticipated blocks and requests go out as they came.
+    #[test]
+    fn a_liar_changes_only_what_it_republishes() {
+        let mut ends = InProc::team(&[vec![], vec![Topic::Blocks]]);
+        let mut rx = ends.pop().unwrap();
+        let tx = ends.pop().unwrap();
+        let cfg = FaultConfig {
+            corrupt_relays: true,
+            ..FaultConfig::none()
+        };
+        let mut tx = Faulty::new(tx, 0, cfg);
+        let with = |sender: u16, kind: BlockKind| {
+            let meta = BlockMeta {
+                family: FamilyKind::Finite,
+                kind,
+                encoding: Encoding::F64,
+                sender,
+                round: 7,
+                dim: 4,
+            };
+            wire::encode(&meta, &SparseVec::from_parts(vec![1, 3], vec![0.5, 2.0]).unwrap()).unwrap()
+        };
+        let sent = [
+            with(0, BlockKind::Realized),
+            with(2, BlockKind::Realized),
+            with(2, BlockKind::Anticipated),
+            with(1, BlockKind::Realized),
+        ];
+        for b in &sent {
+            tx.publish(Topic::Blocks, b.len(), &mut |buf| {
+                buf.copy_from_slice(b);
+                Ok(())
+            })
+            .unwrap();
+        }
+        let mut got = Vec::new();
+        rx.poll(Duration::from_millis(50), &mut |_, b| got.push(b.to_vec()))
+            .unwrap();
+        assert_eq!(got.len(), 4);
+        assert_eq!(tx.stats().corrupted, 2);
+        for (i, (g, s)) in got.iter().zip(&sent).enumerate() {
+            let (g, s) = (wire::decode(g).unwrap(), wire::decode(s).unwrap());
+            assert_eq!(g.meta(), s.meta());
+            let (gv, sv): (Vec<_>, Vec<_>) = (g.iter().collect(), s.iter().collect());
+            if i == 1 || i == 3 {
+                assert_eq!(gv, vec![(1, 1.5), (3, 2.0)], "block {i}");
+            } else {
+                assert_eq!(gv, sv, "block {i}");
+            }
+        }
     }
 
     /// A per-link loss overrides the run's: here every block from sender 2 is lost and

@@ -5,8 +5,9 @@
 //!   18 kB block alike; samples start 8-aligned): `fedaif/<run>/control/<i>` (world →
 //!   robot i), `fedaif/<run>/actions/<i>` (robot i → world), and one block stream per party,
 //!   `fedaif/<run>/blocks/world`, `.../blocks/robot<i>`, `.../blocks/tap<k>`, each read by
-//!   every other party (a tap reads the world's and the robots'). The run identifier
-//!   keeps two teams on one host apart.
+//!   the world and the robots, and the world's observer stream `fedaif/<run>/observe`
+//!   ([`OBSERVE`]), the only one taps read. The run identifier keeps two teams on one
+//!   host apart.
 //! - **One publisher per stream**: a block stream and a robot's actions stream admit one
 //!   publisher, its owner's, so no other process can publish on a robot's streams while
 //!   that robot runs ([`TransportError::PublisherTaken`] names the holder). Every
@@ -28,9 +29,13 @@
 //!   team ([`OnFull::Skip`]) instead gives up on that one subscriber after
 //!   [`SKIP_AFTER`] and delivers to the others: the stalled peer has lost the message
 //!   and repairs it, or rejoins, once it reads again.
+//! - **Observers cannot hold a team up**: the world copies every block it reads (and its
+//!   own) onto the observer stream while an observer is connected; that stream has safe
+//!   overflow on, so an observer that falls behind (or is stopped) loses its oldest
+//!   samples, counted from the sequence numbers ([`Observer`], `fedaif tap`,
+//!   `scripts/tap.py`), and no publisher of the team ever waits for it.
 //! - **Sizing** ([`Sizing`]): services are sized for the team (publishers, subscribers,
-//!   nodes), with [`EXTRA_TAPS`] spare subscribers on every block stream for observers
-//!   such as `scripts/tap.py`; a team's publishers preallocate one fixed segment whose
+//!   nodes), with room for [`EXTRA_TAPS`] observers; a team's publishers preallocate one fixed segment whose
 //!   samples hold the testbed's largest block (or control message), so the shared memory
 //!   of a team grows as n² (the formula is in `docs/wire-format.md`, "Reading a live
 //!   team"), not with iceoryx2's 255 segments of a growing publisher.
@@ -72,9 +77,25 @@ pub enum OnFull {
     Skip,
 }
 
-/// Spare subscribers on every block stream for observers (taps), and the number of
-/// observer streams.
+/// Observers (taps) a team admits: subscribers of its [observer stream](OBSERVE), and
+/// block streams of their own (`blocks/tap<k>`, which the team reads and refuses).
 pub const EXTRA_TAPS: usize = 4;
+
+/// The observer stream's name within a run: `fedaif/<run>/observe`. The world publishes
+/// on it a copy of every block it reads (and of its own), each after an
+/// [`OBSERVED_HEADER`]; taps subscribe to it and to nothing else of the team's blocks.
+/// Safe overflow is on: an observer that falls behind loses its oldest samples (it counts
+/// them from the gaps in the sequence numbers) and never holds up the world, which
+/// copies only while an observer is connected.
+pub const OBSERVE: &str = "observe";
+/// Bytes before the block in a sample of the observer stream: `seq u64` (the world's
+/// count of samples it put on the stream, from 0), `len u32` (the block's bytes),
+/// `stream u16` (whose block stream it came from: 0 the world's own, 1 + i robot i's,
+/// `0x8000 + k` tap k's), `0u16`, `publisher u128` (the id of the publisher it came
+/// from), all little-endian.
+pub const OBSERVED_HEADER: usize = 32;
+/// Samples an observer's subscriber holds before the oldest is overwritten.
+pub const OBSERVER_BUFFER: usize = BUFFER;
 
 /// How a team's services and publishers are sized. Every party of a team must use the
 /// same `team` (the services' capacities); the sample sizes are each publisher's own.
@@ -108,9 +129,11 @@ impl Sizing {
         self.team + 2 + EXTRA_TAPS
     }
 
-    /// Subscribers every block stream admits: the world, the robots and the taps.
+    /// Subscribers every block stream admits: the world, the robots, and one more for a
+    /// robot whose dead predecessor is not yet cleaned up. Taps do not read the block
+    /// streams: they read the world's [observer stream](OBSERVE).
     pub fn block_ports(&self) -> usize {
-        self.team + 1 + EXTRA_TAPS
+        self.team + 2
     }
 
     /// An upper estimate of the bytes of shared memory the team's services occupy when
@@ -130,7 +153,9 @@ impl Sizing {
         let ctl_subs = 1 + EXTRA_TAPS as u64;
         let control = n * (page(samples(ctl_subs) * sample(self.max_control)) + connection(ctl_subs));
         let actions = n * (page(samples(ctl_subs) * sample(self.max_control)) + connection(ctl_subs));
-        blocks + control + actions
+        let taps = EXTRA_TAPS as u64;
+        let observed = page(samples(taps) * sample(self.max_block.map(|b| b + OBSERVED_HEADER))) + connection(taps);
+        blocks + control + actions + observed
     }
 }
 
@@ -294,6 +319,22 @@ fn pubsub(
         .map_err(io("opening a publish-subscribe service"))
 }
 
+/// Open (or create) the observer stream `fedaif/<run>/observe`: one publisher (the
+/// world's), [`EXTRA_TAPS`] subscribers, safe overflow on.
+fn observe_service(node: &Node<ipc::Service>, run: &str, nodes: usize) -> Result<Factory, TransportError> {
+    let sname = format!("fedaif/{run}/{OBSERVE}");
+    node.service_builder(&ServiceName::new(&sname).map_err(io("service name"))?)
+        .publish_subscribe::<[u8]>()
+        .max_publishers(1)
+        .max_subscribers(EXTRA_TAPS)
+        .max_nodes(nodes)
+        .subscriber_max_buffer_size(OBSERVER_BUFFER)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(io("opening the observer stream"))
+}
+
 /// A publisher on `svc` with the given behaviour towards a subscriber that stops reading.
 /// Its samples hold `max_len` bytes (one preallocated segment), or grow from 256 bytes by
 /// powers of two when `None`.
@@ -422,6 +463,8 @@ enum Stream {
     Actions(usize),
     /// A party's block stream.
     Blocks(Party),
+    /// The world's observer stream (taps only): copies of blocks, after a header.
+    Observe,
 }
 
 /// Whose block stream: every party publishes its blocks on a service of its own.
@@ -456,14 +499,14 @@ impl Stream {
         match self {
             Stream::Control => Topic::Control,
             Stream::Actions(_) => Topic::Actions,
-            Stream::Blocks(_) => Topic::Blocks,
+            Stream::Blocks(_) | Stream::Observe => Topic::Blocks,
         }
     }
 
     /// The origin of a sample of this stream from publisher `id`.
     fn origin(self, id: u128) -> Origin {
         match self {
-            Stream::Control => Origin::Unchecked,
+            Stream::Control | Stream::Observe => Origin::Unchecked,
             Stream::Actions(i) => Origin::Robot(i, id),
             Stream::Blocks(Party::World) => Origin::World(id),
             Stream::Blocks(Party::Robot(i)) => Origin::Robot(i, id),
@@ -472,18 +515,121 @@ impl Stream {
     }
 }
 
-/// The block streams endpoint `role` reads: every party's but its own (a tap reads the
-/// world's and the robots').
+/// The block streams endpoint `role` reads: every party's but its own (a tap reads
+/// none: it reads the observer stream).
 fn block_sources(role: Role, team: usize) -> Vec<Party> {
-    let me = Party::of(role);
-    let mut parties: Vec<Party> = std::iter::once(Party::World)
-        .chain((0..team).map(Party::Robot))
-        .collect();
-    if !matches!(role, Role::Tap(_)) {
-        parties.extend((0..EXTRA_TAPS).map(Party::Tap));
+    if matches!(role, Role::Tap(_)) {
+        return Vec::new();
     }
-    parties.retain(|p| *p != me);
-    parties
+    let me = Party::of(role);
+    std::iter::once(Party::World)
+        .chain((0..team).map(Party::Robot))
+        .chain((0..EXTRA_TAPS).map(Party::Tap))
+        .filter(|p| *p != me)
+        .collect()
+}
+
+impl Party {
+    /// The `stream` field of an [`OBSERVED_HEADER`].
+    fn code(self) -> u16 {
+        match self {
+            Party::World => 0,
+            Party::Robot(i) => 1 + i as u16,
+            Party::Tap(k) => 0x8000 | k as u16,
+        }
+    }
+}
+
+/// The world's side of the observer stream: a copy of every block it reads or publishes,
+/// while an observer is connected.
+struct Mirror {
+    service: Factory,
+    publisher: Pub,
+    /// Samples put on the stream so far (the next one's `seq`).
+    seq: u64,
+    /// Blocks too large for the stream's samples (from a tap's publisher, which is not
+    /// sized by the team): not copied.
+    oversized: u64,
+}
+
+impl Mirror {
+    /// Whether an observer is connected (otherwise nothing is copied).
+    fn wanted(&self) -> bool {
+        self.service.dynamic_config().number_of_subscribers() > 0
+    }
+
+    /// Put a copy of `block`, read from `party`'s stream and publisher `id`, on the
+    /// observer stream. Never fails and never waits: the stream overwrites the oldest
+    /// sample of an observer that fell behind.
+    fn copy(&mut self, party: Party, id: u128, block: &[u8]) {
+        if !self.wanted() {
+            return;
+        }
+        let Ok(mut sample) = self.publisher.loan_slice(OBSERVED_HEADER + block.len()) else {
+            self.oversized += 1;
+            return;
+        };
+        let b = sample.payload_mut();
+        b[0..8].copy_from_slice(&self.seq.to_le_bytes());
+        b[8..12].copy_from_slice(&(block.len() as u32).to_le_bytes());
+        b[12..14].copy_from_slice(&party.code().to_le_bytes());
+        b[14..16].fill(0);
+        b[16..32].copy_from_slice(&id.to_le_bytes());
+        b[OBSERVED_HEADER..].copy_from_slice(block);
+        match sample.send() {
+            Ok(_) => self.seq += 1,
+            Err(e) => tracing::debug!("a copy for the observers was not sent: {e:?}"),
+        }
+    }
+}
+
+/// An observer's side of the observer stream: the blocks in order, and how many it lost.
+#[derive(Debug, Default)]
+struct Watching {
+    /// The `seq` expected next.
+    next: Option<u64>,
+    /// Samples lost to the overflow (gaps in `seq`).
+    lost: u64,
+    /// Samples too short for their header or their length.
+    malformed: u64,
+    /// This observer's own block stream (its copies are skipped).
+    own: Option<u16>,
+}
+
+impl Watching {
+    /// The origin and the block of one sample of the observer stream, or `None` for a
+    /// malformed sample or a copy of this observer's own block. Counts the samples lost
+    /// before it.
+    fn take<'a>(&mut self, sample: &'a [u8]) -> Option<(Origin, &'a [u8])> {
+        let Some(head) = sample.get(..OBSERVED_HEADER) else {
+            self.malformed += 1;
+            return None;
+        };
+        let word = |r: std::ops::Range<usize>| head[r].iter().rev().fold(0u128, |a, &b| a << 8 | u128::from(b));
+        let (seq, len, stream, id) = (
+            word(0..8) as u64,
+            word(8..12) as usize,
+            word(12..14) as u16,
+            word(16..32),
+        );
+        if let Some(next) = self.next {
+            self.lost += seq.saturating_sub(next);
+        }
+        self.next = Some(seq.wrapping_add(1));
+        let Some(block) = sample.get(OBSERVED_HEADER..OBSERVED_HEADER + len) else {
+            self.malformed += 1;
+            return None;
+        };
+        if Some(stream) == self.own {
+            return None;
+        }
+        let origin = match stream {
+            0 => Origin::World(id),
+            s if s & 0x8000 != 0 => Origin::Observer(usize::from(s & 0x7fff), id),
+            s => Origin::Robot(usize::from(s - 1), id),
+        };
+        Some((origin, block))
+    }
 }
 
 /// One endpoint (the world or a robot) of a team over iceoryx2.
@@ -506,6 +652,12 @@ pub struct Iox2 {
     own_bell: Option<usize>,
     /// The subscriber port whose full buffer last made a publish fail.
     stall: Stall,
+    /// The world's: copies of the blocks for observers.
+    mirror: Option<Mirror>,
+    /// A tap's: its place in the observer stream.
+    watching: Watching,
+    /// A block this world published, kept for the observers while one is connected.
+    stash: Vec<u8>,
 }
 
 impl std::fmt::Debug for Iox2 {
@@ -591,6 +743,24 @@ impl Iox2 {
         };
         let mut publishers = vec![(Topic::Blocks, block_publisher)];
         let mut subscribers = Vec::new();
+        let mirror = match role {
+            Role::World => {
+                let service = observe_service(&node, run, nodes)?;
+                let len = sizing.max_block.map(|b| b + OBSERVED_HEADER);
+                let publisher = owned_publisher(&service, Party::World, OnFull::Skip, len, &stall)?;
+                Some(Mirror {
+                    service,
+                    publisher,
+                    seq: 0,
+                    oversized: 0,
+                })
+            }
+            Role::Tap(_) => {
+                subscribers.push((Stream::Observe, subscriber(&observe_service(&node, run, nodes)?)?));
+                None
+            }
+            Role::Robot(_) => None,
+        };
         if let Role::Robot(i) = role {
             let acts = owned_publisher(&actions[0].1, Party::Robot(i), on_full, sizing.max_control, &stall)?;
             publishers.push((Topic::Actions, acts));
@@ -646,7 +816,19 @@ impl Iox2 {
                 Role::Tap(_) => None,
             },
             stall,
+            mirror,
+            watching: Watching {
+                own: matches!(role, Role::Tap(_)).then(|| me.code()),
+                ..Watching::default()
+            },
+            stash: Vec::new(),
         })
+    }
+
+    /// A tap's: the blocks of the observer stream it lost because it fell behind (the
+    /// world overwrote them before it read them). Zero for the world and the robots.
+    pub fn observed_lost(&self) -> u64 {
+        self.watching.lost
     }
 
     /// How [`Transport::poll`] waits. `None` (the default): block on the doorbell at once.
@@ -679,10 +861,27 @@ impl Iox2 {
     }
 
     fn drain(&mut self, on: &mut dyn FnMut(Topic, Origin, &[u8])) -> Result<usize, TransportError> {
+        let Self {
+            subscribers,
+            mirror,
+            watching,
+            ..
+        } = self;
         let mut n = 0;
-        for (stream, sub) in &self.subscribers {
+        for (stream, sub) in subscribers.iter() {
             while let Some(sample) = sub.receive().map_err(io("receiving a sample"))? {
-                on(stream.topic(), stream.origin(sample.origin().value()), sample.payload());
+                let id = sample.origin().value();
+                if *stream == Stream::Observe {
+                    if let Some((origin, block)) = watching.take(sample.payload()) {
+                        on(Topic::Blocks, origin, block);
+                        n += 1;
+                    }
+                    continue;
+                }
+                on(stream.topic(), stream.origin(id), sample.payload());
+                if let (Some(m), Stream::Blocks(party)) = (mirror.as_mut(), stream) {
+                    m.copy(*party, id, sample.payload());
+                }
                 n += 1;
             }
         }
@@ -802,8 +1001,24 @@ impl Iox2 {
             .find(|(t, _)| *t == topic)
             .map(|(_, p)| p)
             .ok_or(TransportError::NotPublisher(topic))?;
-        let sent = send_on(publisher, len, fill);
+        let observed = topic == Topic::Blocks && self.mirror.as_ref().is_some_and(Mirror::wanted);
+        let sent = if observed {
+            // Keep a copy of what `fill` writes, for the observers.
+            let stash = &mut self.stash;
+            send_on(publisher, len, &mut |buf: &mut [u8]| {
+                fill(buf)?;
+                stash.clear();
+                stash.extend_from_slice(buf);
+                Ok(())
+            })
+        } else {
+            send_on(publisher, len, fill)
+        };
+        let id = publisher.id().value();
         self.name_stall(sent)?;
+        if observed && let Some(m) = self.mirror.as_mut() {
+            m.copy(Party::World, id, &self.stash);
+        }
         // The endpoints subscribed to the topic: the world (0) and the robots (1..=team).
         let subscribed = match topic {
             Topic::Actions => 0..=0,
@@ -902,6 +1117,116 @@ impl Transport for Iox2 {
     }
 }
 
+/// One block read from the observer stream by an [`Observer`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observed {
+    /// Whose stream the world read it from, and from which publisher.
+    pub origin: Origin,
+    /// The block's bytes (`docs/wire-format.md`).
+    pub block: Vec<u8>,
+}
+
+/// A read-only observer of a running team (`fedaif tap`): one subscriber of the team's
+/// observer stream ([`OBSERVE`]) and nothing else, so it cannot hold up or speak for the
+/// team. It has no doorbell: it polls every millisecond while the stream is empty.
+pub struct Observer {
+    // Dropped before the node.
+    subscriber: Sub,
+    service: Factory,
+    _node: Node<ipc::Service>,
+    watching: Watching,
+    saw_publisher: bool,
+}
+
+impl std::fmt::Debug for Observer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Observer")
+            .field("lost", &self.watching.lost)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Observer {
+    /// Open the observer stream of the team `run` (never create it), waiting up to
+    /// `patience` for a team that is still starting.
+    pub fn open(run: &str, patience: Duration) -> Result<Self, TransportError> {
+        let node = NodeBuilder::new()
+            .name(&NodeName::new(&format!("fedaif-observer{}-{run}", std::process::id())).map_err(io("node name"))?)
+            .config(&config())
+            .create::<ipc::Service>()
+            .map_err(io("creating the iceoryx2 node"))?;
+        let _ = node.wait(Duration::ZERO);
+        install_stop_flag();
+        let sname = format!("fedaif/{run}/{OBSERVE}");
+        let name = ServiceName::new(&sname).map_err(io("service name"))?;
+        let deadline = Instant::now() + patience;
+        let service = loop {
+            match node.service_builder(&name).publish_subscribe::<[u8]>().open() {
+                Ok(s) => break s,
+                Err(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+                Err(e) => {
+                    return Err(TransportError::Iceoryx2 {
+                        what: "opening the observer stream (is a team with this run identifier running?)",
+                        source: Box::new(e),
+                    });
+                }
+            }
+        };
+        let subscriber = service
+            .subscriber_builder()
+            .create()
+            .map_err(io("subscribing to the observer stream (every observer slot taken?)"))?;
+        Ok(Self {
+            subscriber,
+            service,
+            _node: node,
+            watching: Watching::default(),
+            saw_publisher: false,
+        })
+    }
+
+    /// The next block, waiting up to `timeout`; `None` when none came in time.
+    pub fn next(&mut self, timeout: Duration) -> Result<Option<Observed>, TransportError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if stop_requested() {
+                return Err(TransportError::Interrupted);
+            }
+            while let Some(sample) = self.subscriber.receive().map_err(io("receiving a sample"))? {
+                self.saw_publisher = true;
+                if let Some((origin, block)) = self.watching.take(sample.payload()) {
+                    return Ok(Some(Observed {
+                        origin,
+                        block: block.to_vec(),
+                    }));
+                }
+            }
+            if Instant::now() >= deadline {
+                return Ok(None);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Blocks lost because this observer fell behind (overwritten before it read them),
+    /// counted from the first block it read.
+    pub fn lost(&self) -> u64 {
+        self.watching.lost
+    }
+
+    /// Samples of the stream that were too short for their header (none from a world).
+    pub fn malformed(&self) -> u64 {
+        self.watching.malformed
+    }
+
+    /// Whether the team has ended: the world's publisher was there and has gone.
+    pub fn team_ended(&mut self) -> bool {
+        let live = self.service.dynamic_config().number_of_publishers() > 0;
+        self.saw_publisher |= live;
+        self.saw_publisher && !live
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -916,7 +1241,7 @@ mod tests {
             }
             .footprint() as f64
         };
-        // Doubling a large team about quadruples it (n + 5 subscribers per publisher).
+        // Doubling a large team about quadruples it (n + 2 subscribers per publisher).
         let ratio = f(128) / f(64);
         assert!((3.0..4.2).contains(&ratio), "{ratio}");
         // Larger samples, more memory.
@@ -939,15 +1264,15 @@ mod tests {
     fn a_stalled_reader_is_named_in_the_error() {
         let run = format!("stall{}", std::process::id());
         let mut robot = Iox2::open(&run, Role::Robot(0), 1).expect("a robot opens");
-        let _tap = Iox2::open(&run, Role::Tap(2), 1).expect("a tap opens and never reads");
+        let _world = Iox2::open(&run, Role::World, 1).expect("a world opens and never reads");
         let mut sent = 0;
         let err = loop {
             let r = robot.publish(Topic::Blocks, 8, &mut |b: &mut [u8]| {
                 b.fill(0);
                 Ok(())
             });
-            // The robot's subscribers (of the world's, the taps') stay empty: only the
-            // tap's buffer of the robot's stream fills.
+            // The robot's subscribers stay empty: only the world's buffer of the robot's
+            // stream fills.
             robot.poll(Duration::ZERO, &mut |_, _| {}).expect("poll");
             match r {
                 Ok(()) => sent += 1,
@@ -955,20 +1280,67 @@ mod tests {
             }
             assert!(sent <= BUFFER + 8, "never stalled after {sent} blocks");
         };
-        assert_eq!(sent, BUFFER, "the tap's buffer holds {BUFFER}");
+        assert_eq!(sent, BUFFER, "the world's buffer holds {BUFFER}");
         match &err {
             TransportError::Stalled { service, subscriber } => {
                 assert_eq!(service, &format!("fedaif/{run}/blocks/robot0"));
-                assert!(subscriber.contains("\"tap2\""), "{subscriber}");
+                assert!(subscriber.contains("\"world\""), "{subscriber}");
                 let pid = format!("pid {}", std::process::id());
                 assert!(
-                    subscriber.contains(&format!("fedaif-tap2-{run}")) && subscriber.contains(&pid),
+                    subscriber.contains(&format!("fedaif-world-{run}")) && subscriber.contains(&pid),
                     "{subscriber}"
                 );
             }
             other => panic!("not a stall: {other}"),
         }
         assert!(err.to_string().contains("stopped reading"), "{err}");
+    }
+
+    /// An observer that stops reading holds up no one: the world's copies overwrite its
+    /// oldest samples, and the observer counts what it lost from the sequence numbers.
+    #[test]
+    fn an_observer_that_stops_reading_loses_the_oldest_and_counts_them() {
+        let run = format!("observe{}", std::process::id());
+        let mut world = Iox2::open(&run, Role::World, 1).expect("the world opens");
+        let mut robot = Iox2::open(&run, Role::Robot(0), 1).expect("robot 0 opens");
+        let mut obs = Observer::open(&run, Duration::from_secs(5)).expect("an observer opens");
+        let total = 3 * OBSERVER_BUFFER as u64;
+        let mut seen = Vec::new();
+        for k in 0..total {
+            robot
+                .publish(Topic::Blocks, 8, &mut |b: &mut [u8]| {
+                    b.copy_from_slice(&k.to_le_bytes());
+                    Ok(())
+                })
+                .expect("the robot never waits for the observer");
+            // The world reads (and copies) every block; the observer reads none yet.
+            let deadline = Instant::now() + Duration::from_secs(5);
+            let mut got = 0;
+            while got == 0 {
+                got = world.poll(Duration::from_millis(20), &mut |_, _| {}).expect("poll");
+                assert!(Instant::now() < deadline, "block {k} did not reach the world");
+            }
+            if k == 0 {
+                // The observer reads the first block (its losses count from there), then
+                // stops reading.
+                let o = obs
+                    .next(Duration::from_secs(5))
+                    .expect("next")
+                    .expect("the first block");
+                seen.push(u64::from_le_bytes(o.block[..8].try_into().unwrap()));
+            }
+        }
+        while let Some(o) = obs.next(Duration::from_millis(50)).expect("next") {
+            assert_eq!(o.origin, Origin::Robot(0, robot.block_publisher().unwrap()));
+            seen.push(u64::from_le_bytes(o.block[..8].try_into().unwrap()));
+        }
+        // The newest ones, in order; the oldest were overwritten and are counted.
+        let kept = seen.len() as u64;
+        assert!(kept > OBSERVER_BUFFER as u64 && kept < total, "{kept} of {total}");
+        assert_eq!(seen[0], 0);
+        assert_eq!(seen[1..], ((total - kept + 1)..total).collect::<Vec<_>>());
+        assert_eq!(obs.lost(), total - kept);
+        assert_eq!(obs.malformed(), 0);
     }
 
     /// A party's block stream has room for one publisher: a second endpoint of robot 0

@@ -22,6 +22,29 @@ pub mod spec;
 pub mod trace;
 pub mod transport;
 pub mod world;
+
+/// Blocks for the runtime's unit tests.
+#[cfg(test)]
+pub(crate) mod testing {
+    use crate::testbed::Testbed;
+    use crate::testbed::rocksample::{RockSample, RsConfig};
+    use crate::wire::{self, BlockKind};
+
+    /// A block of `kind` of robot `sender` for global round 0 of RockSample RS(7,8) with
+    /// three robots, with one entry (index 1, `value`).
+    pub fn realized(sender: u16, kind: BlockKind, value: f64) -> Vec<u8> {
+        let meta = wire::BlockMeta {
+            family: crate::family::FamilyKind::Finite,
+            kind,
+            encoding: wire::Encoding::F64,
+            sender,
+            round: 0,
+            dim: RockSample::schema(&RsConfig::new(7, 8, 3)).dim_for(kind),
+        };
+        let v = crate::family::SparseVec::from_parts(vec![1], vec![value]).expect("a sparse vector");
+        wire::encode(&meta, &v).expect("a block")
+    }
+}
 #[cfg(feature = "zenoh")]
 pub mod zenoh;
 
@@ -31,7 +54,7 @@ use thiserror::Error;
 
 pub use protocol::RobotCounters;
 pub use robot::run_robot;
-pub use spec::{MAX_TEAM, SpecError, TeamSettings, TeamSpec};
+pub use spec::{MAX_TEAM, Phase, PhaseTimeouts, SpecError, TeamSettings, TeamSpec};
 pub use transport::{Addressee, Fill, InProc, Origin, Topic, Transport, TransportError};
 pub use world::{WorldReport, run_world};
 
@@ -50,7 +73,7 @@ pub enum RuntimeError {
         waiting_for: String,
     },
     /// Robots stopped answering during a phase.
-    #[error("robot(s) {robots:?} sent no {what} within {after:?}; presumed dead")]
+    #[error("robot(s) {robots:?} sent no {what} within {after:?} (the {phase} timeout); presumed dead")]
     RobotSilent {
         /// The silent robots.
         robots: Vec<u16>,
@@ -58,6 +81,8 @@ pub enum RuntimeError {
         what: String,
         /// The deadline.
         after: Duration,
+        /// The phase whose timeout it was (see [`spec::Phase`]).
+        phase: &'static str,
     },
     /// Every robot of a tolerant team was presumed dead and none said Hello again.
     #[error(

@@ -33,13 +33,102 @@ pub struct TeamSettings<C> {
     /// How long to wait for every party at start-up.
     pub startup_timeout: Duration,
     /// How long to wait for any one phase before a silent party is reported (strict
-    /// mode: the run fails) or presumed dead (tolerant mode: the world goes on without it).
+    /// mode: the run fails) or presumed dead (tolerant mode: the world goes on without it):
+    /// the timeout of every phase that [`TeamSettings::phases`] does not set.
     pub phase_timeout: Duration,
+    /// Timeouts of single phases, instead of `phase_timeout`.
+    #[serde(default)]
+    pub phases: PhaseTimeouts,
     /// Tolerate lost, late and duplicated blocks and crashed robots (exact fusion only).
     pub tolerant: bool,
     /// Tolerant mode: how long a robot waits for a predecessor's anticipated message, or
     /// for the realized messages a manifest announced, before planning without them.
     pub wait: Duration,
+}
+
+/// A phase of a team's round that a party waits in, each with its own timeout (see
+/// [`TeamSpec::timeout`]). Start-up has its own, [`TeamSettings::startup_timeout`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Phase {
+    /// A robot waits for the world's next control message (a round start, a step, the
+    /// shutdown); the world waits for goodbyes and final snapshots. A tolerant robot
+    /// waits three times this, since its world may itself wait out a dead teammate.
+    Round,
+    /// A robot waits for a predecessor's anticipated message (strict mode; a tolerant
+    /// robot waits `wait` and plans without it).
+    Commit,
+    /// The world waits for the robots' actions of a step (this covers their planning and
+    /// commitment).
+    Act,
+    /// A robot waits for its teammates' realized messages; the world waits for every
+    /// robot's end of round and for the realized messages its manifest announces.
+    Fusion,
+    /// A robot asks for missing realized messages at the end of an episode before it
+    /// reports, and the world waits for a restarted robot to be ready; half the timeout,
+    /// so that both fit in what the others wait meanwhile.
+    Repair,
+}
+
+impl Phase {
+    /// Every phase, in the order of a round.
+    pub const ALL: [Phase; 5] = [Phase::Round, Phase::Commit, Phase::Act, Phase::Fusion, Phase::Repair];
+
+    /// The phase's name on the command line and in messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Round => "round",
+            Phase::Commit => "commit",
+            Phase::Act => "act",
+            Phase::Fusion => "fusion",
+            Phase::Repair => "repair",
+        }
+    }
+
+    /// The phase of a name (see [`Phase::name`]).
+    pub fn parse(name: &str) -> Option<Phase> {
+        Phase::ALL.into_iter().find(|p| p.name() == name)
+    }
+}
+
+/// Timeouts of single phases (`None`: the team's phase timeout).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PhaseTimeouts {
+    /// [`Phase::Round`].
+    pub round: Option<Duration>,
+    /// [`Phase::Commit`].
+    pub commit: Option<Duration>,
+    /// [`Phase::Act`].
+    pub act: Option<Duration>,
+    /// [`Phase::Fusion`].
+    pub fusion: Option<Duration>,
+    /// [`Phase::Repair`].
+    pub repair: Option<Duration>,
+}
+
+impl PhaseTimeouts {
+    /// The timeout set for `phase`, if any.
+    pub fn get(&self, phase: Phase) -> Option<Duration> {
+        match phase {
+            Phase::Round => self.round,
+            Phase::Commit => self.commit,
+            Phase::Act => self.act,
+            Phase::Fusion => self.fusion,
+            Phase::Repair => self.repair,
+        }
+    }
+
+    /// Set the timeout of `phase`.
+    pub fn set(&mut self, phase: Phase, d: Duration) {
+        let slot = match phase {
+            Phase::Round => &mut self.round,
+            Phase::Commit => &mut self.commit,
+            Phase::Act => &mut self.act,
+            Phase::Fusion => &mut self.fusion,
+            Phase::Repair => &mut self.repair,
+        };
+        *slot = Some(d);
+    }
 }
 
 /// Why a team specification was refused.
@@ -120,13 +209,19 @@ impl<T: Testbed> TeamSpec<T> {
                 u64::from(u32::MAX) / u64::from(rounds.max(1)) - 1
             )));
         }
+        let phases = Phase::ALL
+            .into_iter()
+            .filter_map(|p| settings.phases.get(p).map(|d| (p.name(), d)));
         for (name, d) in [
             ("startup timeout", settings.startup_timeout),
             ("phase timeout", settings.phase_timeout),
             ("wait", settings.wait),
-        ] {
+        ]
+        .into_iter()
+        .chain(phases)
+        {
             if d < Duration::from_millis(1) || d > Duration::from_secs(86_400) {
-                return Err(SpecError::Range(format!("{name} {d:?}: need 1 ms to 1 day")));
+                return Err(SpecError::Range(format!("{name} timeout {d:?}: need 1 ms to 1 day")));
             }
         }
         if settings.trial.checked_add(settings.episodes).is_none() {
@@ -210,9 +305,14 @@ impl<T: Testbed> TeamSpec<T> {
         self.settings.startup_timeout
     }
 
-    /// Phase timeout.
+    /// The phase timeout: of every phase not given one of its own.
     pub fn phase_timeout(&self) -> Duration {
         self.settings.phase_timeout
+    }
+
+    /// How long a party waits in `phase` (its own timeout, else the phase timeout).
+    pub fn timeout(&self, phase: Phase) -> Duration {
+        self.settings.phases.get(phase).unwrap_or(self.settings.phase_timeout)
     }
 
     /// Tolerant mode.
@@ -309,6 +409,7 @@ mod tests {
             encoding: Encoding::F64,
             startup_timeout: Duration::from_secs(20),
             phase_timeout: Duration::from_secs(10),
+            phases: PhaseTimeouts::default(),
             tolerant: false,
             wait: Duration::from_millis(100),
         }
@@ -332,6 +433,24 @@ mod tests {
             TeamSpec::<RockSample>::new(other).unwrap().fingerprint(),
             spec.fingerprint()
         );
+        // A phase's own timeout is part of the spec, and only that phase's changes.
+        let mut other = settings();
+        other.phases.set(Phase::Act, Duration::from_millis(1500));
+        let other = TeamSpec::<RockSample>::new(other).unwrap();
+        assert_ne!(other.fingerprint(), spec.fingerprint());
+        assert_eq!(TeamSpec::<RockSample>::from_json(&other.to_json()).unwrap(), other);
+        for p in Phase::ALL {
+            let want = if p == Phase::Act { 1500 } else { 10_000 };
+            assert_eq!(other.timeout(p), Duration::from_millis(want), "{}", p.name());
+            assert_eq!(Phase::parse(p.name()), Some(p));
+        }
+        // A specification written before phases had timeouts of their own still reads.
+        let json = spec.to_json().replace(
+            ",\"phases\":{\"round\":null,\"commit\":null,\"act\":null,\"fusion\":null,\"repair\":null}",
+            "",
+        );
+        assert!(!json.contains("phases"), "{json}");
+        assert_eq!(TeamSpec::<RockSample>::from_json(&json).unwrap(), spec);
     }
 
     #[test]
@@ -357,6 +476,10 @@ mod tests {
             "exact fusion",
         );
         check(&|s| s.wait = Duration::ZERO, "wait");
+        check(
+            &|s| s.phases.set(Phase::Fusion, Duration::from_secs(90_000)),
+            "fusion timeout",
+        );
         check(&|s| s.config.size = 1, "grid side");
         assert!(TeamSpec::<RockSample>::from_json("{\"seed\": 1}").is_err());
     }

@@ -3,7 +3,8 @@
 use std::process::{Child, ExitStatus};
 use std::time::{Duration, Instant};
 
-/// Wait for `child` up to `limit`; kill it (and fail) if it takes longer.
+/// Wait for `child` up to `limit`; stop it (and fail) if it takes longer: SIGTERM, so
+/// that a launcher stops its team and removes its files, then SIGKILL after 10 s.
 #[allow(dead_code)]
 pub fn wait_with_deadline(child: &mut Child, limit: Duration, what: &str) -> ExitStatus {
     let deadline = Instant::now() + limit;
@@ -12,6 +13,14 @@ pub fn wait_with_deadline(child: &mut Child, limit: Duration, what: &str) -> Exi
             return s;
         }
         if Instant::now() > deadline {
+            let _ = std::process::Command::new("kill")
+                .args(["-TERM", &child.id().to_string()])
+                .stderr(std::process::Stdio::null())
+                .status();
+            let grace = Instant::now() + Duration::from_secs(10);
+            while child.try_wait().ok().flatten().is_none() && Instant::now() < grace {
+                std::thread::sleep(Duration::from_millis(20));
+            }
             let _ = child.kill();
             let _ = child.wait();
             panic!("{what} did not finish within {limit:?}");
@@ -36,6 +45,7 @@ pub fn rs_spec(
         encoding: fedaif::wire::Encoding::F64,
         startup_timeout: Duration::from_secs(10),
         phase_timeout: Duration::from_secs(10),
+        phases: Default::default(),
         tolerant: false,
         wait: Duration::from_millis(100),
     })

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use super::super::faults::FaultConfig;
-use super::super::{TeamSettings, TeamSpec};
+use super::super::{Phase, PhaseTimeouts, TeamSettings, TeamSpec};
 use super::error::{LaunchError, Result};
 use crate::testbed::{Testbed, TestbedArgs, TestbedName};
 use crate::wire::Encoding;
@@ -54,6 +54,13 @@ pub struct TeamArgs {
     /// run fails; tolerant: the team goes on without it).
     #[arg(long, default_value_t = 10.0, allow_hyphen_values = true)]
     pub phase_timeout: f64,
+    /// One phase's own timeout instead of --phase-timeout, PHASE=SECONDS, with PHASE one
+    /// of round (a robot waits for the world's next message), commit (for a
+    /// predecessor's anticipated message), act (the world waits for the actions), fusion
+    /// (for realized messages and ends of rounds), repair (end-of-episode repair and a
+    /// restarted robot's readiness, half of it each); repeat for more phases.
+    #[arg(long = "timeout", value_name = "PHASE=SECONDS")]
+    pub timeouts: Vec<String>,
     /// Tolerate lost, late and duplicated blocks and crashed robots (exact fusion only):
     /// bounded waits, repair of missing increments, restarted robots admitted again.
     #[arg(long)]
@@ -131,6 +138,11 @@ pub struct FaultArgs {
     /// robot TO with probability P); repeat for more links.
     #[arg(long, value_name = "FROM:TO:P")]
     pub link_drop: Vec<String>,
+    /// Robot ROBOT lies when it repairs: every realized block it republishes in a
+    /// teammate's name goes out with one value changed (an insider holding the run's
+    /// secret; its teammates and the world must refuse these copies by their digest).
+    #[arg(long, value_name = "ROBOT", value_parser = parse_unsigned::<usize>)]
+    pub corrupt_relays: Option<usize>,
 }
 
 impl FaultArgs {
@@ -171,7 +183,15 @@ impl FaultArgs {
             }
         }
         let any_link = !self.link_drop.is_empty();
+        if let Some(liar) = self.corrupt_relays.filter(|&r| r >= team) {
+            return Err(LaunchError::arg(
+                "--corrupt-relays",
+                liar,
+                "must be a robot id on the team",
+            ));
+        }
         let cfg = FaultConfig {
+            corrupt_relays: self.corrupt_relays == Some(receiver),
             link_drop,
             drop: self.drop,
             delay_prob: if self.delay > 0 { self.delay_prob } else { 0.0 },
@@ -180,7 +200,12 @@ impl FaultArgs {
             reorder: self.reorder,
             seed: self.fault_seed.unwrap_or(team_seed),
         };
-        let none = cfg.drop == 0.0 && cfg.delay_prob == 0.0 && cfg.dup == 0.0 && !cfg.reorder && !any_link;
+        let none = cfg.drop == 0.0
+            && cfg.delay_prob == 0.0
+            && cfg.dup == 0.0
+            && !cfg.reorder
+            && !any_link
+            && self.corrupt_relays.is_none();
         if !none && !spec.tolerant() {
             return Err(LaunchError::FaultsNeedTolerance);
         }
@@ -206,6 +231,9 @@ impl FaultArgs {
         }
         for l in &self.link_drop {
             a.extend(["--link-drop".into(), l.clone()]);
+        }
+        if let Some(liar) = self.corrupt_relays {
+            a.extend(["--corrupt-relays".into(), liar.to_string()]);
         }
         a
     }
@@ -255,6 +283,20 @@ impl TeamArgs {
                 "must be a positive number of milliseconds",
             ));
         }
+        let mut phases = PhaseTimeouts::default();
+        for t in &self.timeouts {
+            let parsed = t
+                .split_once('=')
+                .and_then(|(p, v)| Phase::parse(p).zip(v.parse::<f64>().ok()));
+            let Some((phase, secs)) = parsed.filter(|(_, v)| v.is_finite() && *v >= 1e-3 && *v <= 86_400.0) else {
+                return Err(LaunchError::arg(
+                    "--timeout",
+                    t,
+                    "expected PHASE=SECONDS with PHASE one of round, commit, act, fusion, repair and 0.001 to 86400 seconds",
+                ));
+            };
+            phases.set(phase, Duration::from_secs_f64(secs));
+        }
         let config = T::configure(&self.bed)?;
         Ok(TeamSpec::new(TeamSettings {
             config,
@@ -268,6 +310,7 @@ impl TeamArgs {
             },
             startup_timeout: Duration::from_secs_f64(startup_timeout),
             phase_timeout: Duration::from_secs_f64(self.phase_timeout),
+            phases,
             tolerant: self.tolerate_faults,
             wait: Duration::from_secs_f64(self.wait_ms / 1e3),
         })?)

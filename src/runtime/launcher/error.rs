@@ -28,7 +28,9 @@ pub enum LaunchError {
         last: usize,
     },
     /// Faults were asked of a strict team.
-    #[error("fault injection (--drop, --delay, --dup, --reorder, --link-drop) needs --tolerate-faults")]
+    #[error(
+        "fault injection (--drop, --delay, --dup, --reorder, --link-drop, --corrupt-relays) needs --tolerate-faults"
+    )]
     FaultsNeedTolerance,
     /// The testbed's configuration was refused.
     #[error(transparent)]

@@ -8,6 +8,7 @@ mod error;
 mod net;
 mod output;
 mod spawn;
+mod tap;
 
 pub use args::{
     EncodingName, FaultArgs, LaunchArgs, OutputArgs, RecordArgs, RobotArgs, SoakArgs, TeamArgs, WorldArgs,
@@ -16,6 +17,7 @@ pub use args::{
 pub use error::{LaunchError, Result};
 pub use net::{Endpoint, TransportArgs, TransportName};
 pub use output::print_report;
+pub use tap::{TapArgs, tap_main};
 
 use std::process::ExitCode;
 use std::time::Duration;

@@ -132,6 +132,15 @@ pub fn print_report<T: Testbed>(
             each.join(", ")
         )?;
     }
+    if forged.iter().any(|c| c.forged_relays > 0) || r.resilience.relays_unseen > 0 {
+        let each: Vec<String> = forged.iter().map(|c| c.forged_relays.to_string()).collect();
+        writeln!(
+            out,
+            "  retransmissions refused as not their sender's block (digest not the manifest's): {} (robot by robot); teammates' copies of blocks the world never saw from their sender, left aside: {}",
+            each.join(", "),
+            r.resilience.relays_unseen
+        )?;
+    }
     let failed = soak_failures(spec, r);
     if failed.is_empty() {
         let what = if spec.arm().fusion == Some(crate::fusion::FusionRule::Exact) {
@@ -299,8 +308,11 @@ pub(super) fn write_json<T: Testbed>(path: &Path, spec: &TeamSpec<T>, r: &WorldR
                 "skipped": r.resilience.robots.skipped, "late_after_skip": r.resilience.robots.late_after_skip, "improper": r.resilience.robots.improper,
                 "dropped": r.resilience.robots.dropped, "delayed": r.resilience.robots.delayed,
                 "duplicated": r.resilience.robots.duplicated, "forged": r.resilience.robots.forged,
+                "forged_relays": r.resilience.robots.forged_relays,
             },
             "forged_by_robot": r.resilience.per_robot.iter().map(|c| c.forged).collect::<Vec<_>>(),
+            "forged_relays_by_robot": r.resilience.per_robot.iter().map(|c| c.forged_relays).collect::<Vec<_>>(),
+            "relays_unseen": r.resilience.relays_unseen,
         },
         "failures": soak_failures(spec, r),
         "elapsed_s": r.elapsed.as_secs_f64(),

@@ -12,9 +12,9 @@
 //! | Step | `t u32`, `len u16`, `0u16`, `reward f64` (finite), the observation |
 //! | RoundDone | `t_recv_ns u64`, `t_send_ns u64`, `fuse_ns u64`, then a report |
 //! | Shutdown | `last u8` (0/1), seven zero bytes |
-//! | Bye | a report: [`RobotCounters`] (16 × `u64`), `held u64`, `digest u64` |
+//! | Bye | a report: [`RobotCounters`] (17 × `u64`), `held u64`, `digest u64` |
 //! | Ready | empty |
-//! | Manifest | `replay u8` (0/1), `0u8`, `len u16` (= ⌈n/8⌉), a bitmap of the robots seen (bit `r % 8` of byte `r / 8`; no bit at or past n) |
+//! | Manifest | `replay u8` (0/1), `0u8`, `len u16` (= ⌈n/8⌉), a bitmap of the robots seen (bit `r % 8` of byte `r / 8`; no bit at or past n), then for each robot seen, in order, the digests ([`super::block_digest`], 16 bytes each) of its realized and its resource-realized block as the world read them from the robot's own stream |
 //! | Roster | `len u16` (= n + 1), `0u16`, `0u32`, then `len` publisher ids `[u8; 16]` (`u128`): the world's block publisher, then robot 0's to robot n − 1's as the world admitted them; zero: none admitted |
 
 use bytemuck::{Pod, Zeroable};
@@ -61,13 +61,21 @@ pub struct RobotCounters {
     /// Blocks refused for their publisher: from an observer's stream, or from a port
     /// the world did not admit for the stream's party (none changed the belief).
     pub forged: u64,
+    /// Retransmitted realized pieces (republished by a teammate or the world) refused
+    /// because they are not what their sender published: their digest differs from the
+    /// one in the world's manifest, or a teammate republished a piece that is not
+    /// retransmitted (an anticipated one) in another's name.
+    pub forged_relays: u64,
 }
+
+/// Counters in a [`RobotCounters`].
+const COUNTERS: usize = std::mem::size_of::<RobotCounters>() / 8;
 
 impl RobotCounters {
     /// Add `other` counter by counter.
     pub fn add(&mut self, other: &Self) {
-        let a: &mut [u64; 16] = bytemuck::cast_mut(self);
-        let b: &[u64; 16] = bytemuck::cast_ref(other);
+        let a: &mut [u64; COUNTERS] = bytemuck::cast_mut(self);
+        let b: &[u64; COUNTERS] = bytemuck::cast_ref(other);
         for (x, y) in a.iter_mut().zip(b) {
             *x = x.saturating_add(*y);
         }
@@ -165,6 +173,21 @@ pub struct Manifest {
     pub replay: bool,
     /// `seen[r]`: robot r's realized message was seen.
     pub seen: Vec<bool>,
+    /// For each robot seen, in order: the [`super::block_digest`] of its realized and of
+    /// its resource-realized block, as the world read them from the robot's own stream.
+    /// A retransmitted copy is taken only when its digest is the one here.
+    pub digests: Vec<[super::Digest; 2]>,
+}
+
+impl Manifest {
+    /// The digests of robot `r`'s pieces, if the world saw them.
+    pub fn digests_of(&self, r: usize) -> Option<&[super::Digest; 2]> {
+        if !*self.seen.get(r)? {
+            return None;
+        }
+        let k = self.seen[..r].iter().filter(|s| **s).count();
+        self.digests.get(k)
+    }
 }
 
 /// The block publishers the world admitted: `ids[0]` the world's, `ids[1 + i]` robot
@@ -304,7 +327,7 @@ impl<T: Testbed> Body<T> {
             std::mem::size_of::<RoundDone>(),
             8,
             std::mem::size_of::<Report>(),
-            4 + team.div_ceil(8),
+            4 + team.div_ceil(8) + 2 * super::DIGEST_LEN * team,
             8 + 16 * (team + 1),
         ];
         fixed.into_iter().max().unwrap_or(0)
@@ -356,6 +379,10 @@ impl<T: Testbed> Body<T> {
                     map[r / 8] |= 1 << (r % 8);
                 }
                 out.extend_from_slice(&map);
+                for d in &m.digests {
+                    out.extend_from_slice(&d[0]);
+                    out.extend_from_slice(&d[1]);
+                }
             }
             Self::Roster(r) => {
                 out.extend_from_slice(&(r.ids.len() as u16).to_le_bytes());
@@ -486,13 +513,24 @@ fn decode_manifest(team: u16, b: &[u8]) -> Result<Manifest, ControlError> {
     if usize::from(u16_at(b, 2)) != bytes {
         return Err(ControlError::Manifest(team));
     }
-    exact(b, 4 + bytes)?;
-    let map = &b[4..];
+    at_least(b, 4 + bytes)?;
+    let map = &b[4..4 + bytes];
     let seen: Vec<bool> = (0..usize::from(team)).map(|r| map[r / 8] >> (r % 8) & 1 == 1).collect();
     // No bit at or past the team size.
     let set = map.iter().map(|x| x.count_ones() as usize).sum::<usize>();
     if set != seen.iter().filter(|s| **s).count() {
         return Err(ControlError::Manifest(team));
     }
-    Ok(Manifest { replay, seen })
+    let d = super::DIGEST_LEN;
+    exact(b, 4 + bytes + 2 * d * set)?;
+    let digests = b[4 + bytes..]
+        .chunks_exact(2 * d)
+        .map(|c| {
+            let mut x = [[0u8; super::DIGEST_LEN]; 2];
+            x[0].copy_from_slice(&c[..d]);
+            x[1].copy_from_slice(&c[d..]);
+            x
+        })
+        .collect();
+    Ok(Manifest { replay, seen, digests })
 }

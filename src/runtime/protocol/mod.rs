@@ -33,7 +33,7 @@ use crate::testbed::CodecError;
 /// The magic of a control message.
 pub const CONTROL_MAGIC: [u8; 4] = *b"FAIC";
 /// The control protocol version.
-pub const CONTROL_VERSION: u16 = 4;
+pub const CONTROL_VERSION: u16 = 5;
 /// Length of the header.
 pub const HEADER_LEN: usize = 16;
 
@@ -181,6 +181,18 @@ impl ControlError {
 pub fn monotonic_ns() -> u64 {
     let ts = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Bytes of a [`Digest`].
+pub const DIGEST_LEN: usize = 16;
+/// The content digest of a block: the first 16 bytes of its BLAKE3 hash.
+pub type Digest = [u8; DIGEST_LEN];
+
+/// The [`Digest`] of a block's bytes (as published: header and payload).
+pub fn block_digest(block: &[u8]) -> Digest {
+    let mut d = [0u8; DIGEST_LEN];
+    d.copy_from_slice(&blake3::hash(block).as_bytes()[..DIGEST_LEN]);
+    d
 }
 
 /// FNV-1a digest of a set of realized-message ids `(global round, sender)`, given in

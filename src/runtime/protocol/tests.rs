@@ -99,6 +99,7 @@ fn samples() -> Vec<M> {
             Body::Manifest(Manifest {
                 replay: false,
                 seen: vec![true, false, true],
+                digests: vec![[[1; 16], [2; 16]], [[3; 16], [4; 16]]],
             }),
         ),
     ]
@@ -155,9 +156,19 @@ fn bad_fields_are_refused_by_cause() {
         M::decode(&cfg(), 3, &good[..good.len() - 1]).unwrap_err().cause(),
         "Length"
     );
-    let mut man = samples()[9].to_bytes();
-    *man.last_mut().unwrap() |= 0x80;
+    let good_man = samples()[9].to_bytes();
+    let mut man = good_man.clone();
+    man[HEADER_LEN + 4] |= 0x80;
     assert_eq!(M::decode(&cfg(), 3, &man).unwrap_err().cause(), "Manifest");
+    // A manifest with one digest pair fewer, or more, than robots seen.
+    for len in [good_man.len() - 32, good_man.len() + 32] {
+        let mut man = good_man.clone();
+        man.resize(len, 9);
+        assert!(
+            M::decode(&cfg(), 3, &man).is_err(),
+            "a manifest of {len} bytes was accepted"
+        );
+    }
     // A NaN reward.
     let mut step = samples()[4].to_bytes();
     step[HEADER_LEN + 8..HEADER_LEN + 16].copy_from_slice(&f64::NAN.to_le_bytes());
@@ -180,8 +191,20 @@ fn a_team_of_200_fits() {
         }),
     );
     assert_eq!(M::decode(&c, 200, &m.to_bytes()).unwrap(), m);
-    let seen = (0..200).map(|r| r % 3 == 0).collect();
-    let m = M::new(150, 200, 1, Body::Manifest(Manifest { replay: true, seen }));
+    let seen: Vec<bool> = (0..200).map(|r| r % 3 == 0).collect();
+    let digests = (0..seen.iter().filter(|s| **s).count())
+        .map(|k| [[k as u8; 16], [!(k as u8); 16]])
+        .collect();
+    let m = M::new(
+        150,
+        200,
+        1,
+        Body::Manifest(Manifest {
+            replay: true,
+            seen,
+            digests,
+        }),
+    );
     assert_eq!(M::decode(&c, 200, &m.to_bytes()).unwrap(), m);
 }
 

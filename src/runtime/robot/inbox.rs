@@ -3,7 +3,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
-use super::super::protocol::{Body, Message, RobotCounters};
+use super::super::protocol::{Body, Manifest, Message, RobotCounters, block_digest};
 use super::super::transport::{Origin, Topic};
 use crate::family::SparseVec;
 use crate::testbed::Testbed;
@@ -15,6 +15,9 @@ pub const FUTURE_ROUNDS: u32 = 2;
 /// (a teammate's first blocks may overtake the world's roster naming it); past this, the
 /// oldest is refused as forged.
 pub const UNVERIFIED_MAX: usize = 256;
+/// Retransmitted realized pieces a robot holds until the manifest of their round says
+/// what their sender published; past this, the oldest is dropped (counted stale).
+pub const RELAYS_MAX: usize = 1024;
 
 /// Pieces of a teammate's anticipated or realized message as they arrive: the
 /// epistemic (or evidence) block and the resource block.
@@ -58,6 +61,11 @@ pub(super) struct Inbox<T: Testbed> {
     pub admitted: Vec<Vec<u128>>,
     /// Blocks from publishers no roster has named yet, in arrival order.
     pub unverified: VecDeque<(Origin, Vec<u8>)>,
+    /// The world's manifests of this episode, by global round: the digests a
+    /// retransmitted realized piece must have.
+    pub manifests: BTreeMap<u32, Manifest>,
+    /// Retransmitted realized pieces whose round has no manifest yet: (round, bytes).
+    pub relays: VecDeque<(u32, Vec<u8>)>,
 }
 
 impl<T: Testbed> Inbox<T> {
@@ -78,6 +86,8 @@ impl<T: Testbed> Inbox<T> {
             counters: RobotCounters::default(),
             admitted: vec![Vec::new(); usize::from(team) + 1],
             unverified: VecDeque::new(),
+            manifests: BTreeMap::new(),
+            relays: VecDeque::new(),
         }
     }
 
@@ -90,11 +100,16 @@ impl<T: Testbed> Inbox<T> {
                     robot,
                     ..
                 }) if robot == self.id => self.admit(&r.ids),
-                Ok(c) if c.robot == self.id => self.control.push_back(c),
+                Ok(c) if c.robot == self.id => {
+                    if let Body::Manifest(m) = &c.body {
+                        self.note_manifest(c.round, m);
+                    }
+                    self.control.push_back(c)
+                }
                 _ => self.counters.rejected_control += 1,
             },
             Topic::Blocks => match self.verify(origin) {
-                Verdict::Admitted => self.take_block(bytes),
+                Verdict::Admitted => self.take_block(origin, bytes),
                 Verdict::Forged => self.counters.forged += 1,
                 Verdict::Unknown => {
                     if self.unverified.len() >= UNVERIFIED_MAX {
@@ -135,7 +150,7 @@ impl<T: Testbed> Inbox<T> {
         let held = std::mem::take(&mut self.unverified);
         for (origin, bytes) in held {
             match self.verify(origin) {
-                Verdict::Admitted => self.take_block(&bytes),
+                Verdict::Admitted => self.take_block(origin, &bytes),
                 _ => self.unverified.push_back((origin, bytes)),
             }
         }
@@ -147,7 +162,55 @@ impl<T: Testbed> Inbox<T> {
         self.unverified.clear();
     }
 
-    fn take_block(&mut self, bytes: &[u8]) {
+    /// Keep the digests of `round`'s manifest, and check the retransmissions held for it.
+    fn note_manifest(&mut self, round: u32, m: &Manifest) {
+        let first = self.first_round;
+        self.manifests.retain(|r, _| *r >= first);
+        self.manifests.entry(round).or_insert_with(|| m.clone());
+        let held = std::mem::take(&mut self.relays);
+        for (r, bytes) in held {
+            if r == round {
+                self.take_relay(&bytes);
+            } else {
+                self.relays.push_back((r, bytes));
+            }
+        }
+    }
+
+    /// A retransmitted realized piece: taken only when it is the block its sender
+    /// published (its digest is the one in the manifest of its round); held until that
+    /// manifest arrives.
+    fn take_relay(&mut self, bytes: &[u8]) {
+        let Ok(view) = wire::decode_for(bytes, &self.schema) else {
+            self.counters.rejected += 1;
+            return;
+        };
+        let meta = view.meta();
+        let Some(manifest) = self.manifests.get(&meta.round) else {
+            if meta.round < self.first_round {
+                self.counters.stale += 1;
+                return;
+            }
+            if self.relays.len() >= RELAYS_MAX {
+                self.relays.pop_front();
+                self.counters.stale += 1;
+            }
+            self.relays.push_back((meta.round, bytes.to_vec()));
+            return;
+        };
+        let piece = usize::from(meta.kind == BlockKind::ResourceRealized);
+        match manifest.digests_of(usize::from(meta.sender)) {
+            Some(d) if d[piece] == block_digest(bytes) => self.take_verified(&view),
+            Some(_) => self.counters.forged_relays += 1,
+            // The world never saw it from its sender: nothing to check it against, and
+            // the team does not expect it.
+            None => self.counters.stale += 1,
+        }
+    }
+
+    /// A block from `origin`: its sender's own (taken as it is), or a retransmission by a
+    /// teammate or the world (checked against the manifest's digests first).
+    fn take_block(&mut self, origin: Origin, bytes: &[u8]) {
         let Ok(view) = wire::decode_for(bytes, &self.schema) else {
             self.counters.rejected += 1;
             return;
@@ -158,6 +221,27 @@ impl<T: Testbed> Inbox<T> {
             self.counters.rejected += 1;
             return;
         }
+        let relayed_by_teammate = matches!(origin, Origin::Robot(i, _) if i != usize::from(meta.sender));
+        let relayed = relayed_by_teammate || matches!(origin, Origin::World(_));
+        match meta.kind {
+            BlockKind::Realized | BlockKind::ResourceRealized if relayed && self.joined => {
+                return self.take_relay(bytes);
+            }
+            // The world relays anticipated pieces from its archive, which holds only
+            // what their senders published; no teammate speaks for another otherwise.
+            BlockKind::Realized | BlockKind::ResourceRealized => {}
+            _ if relayed_by_teammate => {
+                self.counters.forged_relays += 1;
+                return;
+            }
+            _ => {}
+        }
+        self.take_verified(&view);
+    }
+
+    /// A block known to be what its sender published.
+    fn take_verified(&mut self, view: &wire::BlockView<'_>) {
+        let meta = view.meta();
         // Belief reports are for the world; a robot not yet admitted cannot place a
         // block (a restarted robot learns its round from Start).
         if meta.kind == BlockKind::Snapshot || !self.joined {
@@ -195,7 +279,7 @@ impl<T: Testbed> Inbox<T> {
                     return;
                 }
                 let p = self.anticipated.entry(key).or_default();
-                if !first_copy_wins(p, meta.kind, &view, &mut self.counters) {
+                if !first_copy_wins(p, meta.kind, view, &mut self.counters) {
                     return;
                 }
             }
@@ -207,7 +291,7 @@ impl<T: Testbed> Inbox<T> {
                     return;
                 }
                 let p = self.realized.entry(key).or_default();
-                if !first_copy_wins(p, meta.kind, &view, &mut self.counters) {
+                if !first_copy_wins(p, meta.kind, view, &mut self.counters) {
                     return;
                 }
             }
@@ -248,4 +332,79 @@ fn first_copy_wins(p: &mut Pending, kind: BlockKind, view: &wire::BlockView<'_>,
         None => p.epistemic = Some((kind, entries)),
     }
     same.is_none()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runtime::protocol::Roster;
+    use crate::runtime::testing::realized;
+    use crate::testbed::rocksample::{RockSample, RsConfig};
+
+    fn manifest(round: u32, digests: [[u8; 16]; 2]) -> Vec<u8> {
+        Message::<RockSample>::new(
+            0,
+            3,
+            round,
+            Body::Manifest(Manifest {
+                replay: false,
+                seen: vec![false, true, false],
+                digests: vec![digests],
+            }),
+        )
+        .to_bytes()
+    }
+
+    /// A retransmitted realized piece is taken only when it is the block its sender
+    /// published (by the manifest's digest): held until the manifest comes, refused and
+    /// counted when it differs; a teammate's anticipated piece in another's name is
+    /// refused; the sender's own copy is taken as it comes.
+    #[test]
+    fn a_retransmission_is_taken_only_with_the_manifests_digest() {
+        let mut inbox = Inbox::<RockSample>::new(&RsConfig::new(7, 8, 3), 0, 3);
+        inbox.joined = true;
+        let roster = Message::<RockSample>::new(
+            0,
+            3,
+            0,
+            Body::Roster(Roster {
+                ids: vec![Some(9), Some(10), Some(11), Some(12)],
+            }),
+        );
+        inbox.take(Topic::Control, Origin::Unchecked, &roster.to_bytes());
+        let genuine = realized(1, BlockKind::Realized, 1.0);
+        let resource = realized(1, BlockKind::ResourceRealized, 1.0);
+        let forged = realized(1, BlockKind::Realized, 5.0);
+        // Robot 2 relays a forged copy, then the world a genuine one, before the manifest.
+        inbox.take(Topic::Blocks, Origin::Robot(2, 12), &forged);
+        inbox.take(Topic::Blocks, Origin::World(9), &genuine);
+        assert_eq!(inbox.relays.len(), 2);
+        assert!(inbox.realized.is_empty());
+        inbox.take(
+            Topic::Control,
+            Origin::Unchecked,
+            &manifest(0, [block_digest(&genuine), block_digest(&resource)]),
+        );
+        assert_eq!(inbox.counters.forged_relays, 1);
+        assert!(inbox.relays.is_empty());
+        let p = &inbox.realized[&(0, 1)];
+        assert_eq!(p.epistemic, Some((BlockKind::Realized, vec![(1, 1.0)])));
+        // After the manifest: a forged relay is refused at once; robot 1's own resource
+        // piece is taken from its stream.
+        inbox.take(
+            Topic::Blocks,
+            Origin::Robot(2, 12),
+            &realized(1, BlockKind::ResourceRealized, 7.0),
+        );
+        assert_eq!(inbox.counters.forged_relays, 2);
+        inbox.take(Topic::Blocks, Origin::Robot(1, 11), &resource);
+        assert!(inbox.realized[&(0, 1)].complete());
+        // An anticipated piece in robot 1's name on robot 2's stream.
+        let mut ant = realized(1, BlockKind::Realized, 1.0);
+        ant[7] = BlockKind::Anticipated.code();
+        inbox.take(Topic::Blocks, Origin::Robot(2, 12), &ant);
+        assert_eq!(inbox.counters.forged_relays, 3);
+        assert!(!inbox.anticipated.contains_key(&(0, 1)));
+        assert_eq!(inbox.counters.forged, 0);
+    }
 }

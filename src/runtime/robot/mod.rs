@@ -104,6 +104,8 @@ pub(super) struct Robot<'s, T: Testbed> {
     last_request: Option<Instant>,
     /// How long predecessors' anticipated messages took to come (tolerant waits adapt).
     gaps: Gaps,
+    /// Blocks this robot changed when it republished them (fault injection), as last said.
+    lies_told: u64,
 }
 
 /// Copies of each anticipated piece a tolerant robot publishes.
@@ -275,6 +277,14 @@ impl<T: Testbed> Robot<'_, T> {
         let f = t.fault_stats();
         let c = &mut self.inbox.counters;
         (c.dropped, c.delayed, c.duplicated) = (f.dropped, f.delayed, f.duplicated);
+        if f.corrupted > self.lies_told {
+            self.lies_told = f.corrupted;
+            tracing::warn!(
+                "robot {}: republished {} blocks with a changed value so far (fault injection)",
+                self.id,
+                f.corrupted
+            );
+        }
         let first = self.inbox.first_round;
         let ledger = self.agent.member.ledger();
         let digest = id_digest(ledger.ids().map(|i| (i.round + first, i.sender)));
@@ -308,6 +318,7 @@ pub fn run_robot<T: Testbed>(
         resources: BTreeMap::new(),
         last_request: None,
         gaps: Gaps::default(),
+        lies_told: 0,
     };
     // A tolerant robot that loses touch with the world (a phase times out, e.g. because
     // the world presumed it dead) says Hello again and is admitted like a restarted one.

@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use super::super::RuntimeError;
 use super::super::protocol::{Body, Kind, Message, RoundDone, RoundStart, monotonic_ns};
+use super::super::spec::Phase;
 use super::super::trace;
 use super::super::transport::{Addressee, Transport};
 use super::{ANTICIPATED_COPIES, Entries, Robot, publish_block, send_ctl};
@@ -44,15 +45,15 @@ impl<T: Testbed> Robot<'_, T> {
         }
     }
 
-    /// End of an episode: finish the repair, report the belief. (Within half a phase,
-    /// so that the report reaches a world that waits a phase.)
+    /// End of an episode: finish the repair, report the belief. (Within half the repair
+    /// timeout, so that the report reaches a world that waits for it.)
     fn end_episode(&mut self, t: &mut dyn Transport, round: u32) -> Result<(), RuntimeError> {
         let _span = trace::span("end of episode", Some(round));
         self.wait(
             t,
-            self.spec.phase_timeout() / 2,
+            self.spec.timeout(Phase::Repair) / 2,
             true,
-            &|| "repair at the end of the episode".into(),
+            &|| "repair at the end of the episode (repair phase)".into(),
             &|r| r.missing(usize::MAX, false).is_empty(),
         )?;
         // What no roster admitted by now never will be: counted before the report.
@@ -112,18 +113,22 @@ impl<T: Testbed> Robot<'_, T> {
         let patience = if spec.tolerant() {
             spec.wait()
         } else {
-            spec.phase_timeout()
+            spec.timeout(Phase::Commit)
         };
         // Tolerant: missing realized messages are asked for and folded in whenever they
         // come (repair), so planning waits only about a hop for ones still in flight.
         let realized_patience = if spec.tolerant() {
             self.gaps.ask_after().min(patience)
         } else {
-            patience
+            spec.timeout(Phase::Fusion)
         };
-        self.wait(t, realized_patience, true, &|| "realized messages".into(), &|r| {
-            r.missing(1, false).is_empty()
-        })?;
+        self.wait(
+            t,
+            realized_patience,
+            true,
+            &|| "realized messages (fusion phase)".into(),
+            &|r| r.missing(1, false).is_empty(),
+        )?;
         self.agent.begin_round(local, &rs.state);
         let id = self.id as u16;
         let coordinated = self.agent.member.coordinated();
@@ -175,7 +180,7 @@ impl<T: Testbed> Robot<'_, T> {
         s: u16,
         patience: Duration,
     ) -> Result<bool, RuntimeError> {
-        let what = || format!("the anticipated message of robot {s} in round {round}");
+        let what = || format!("the anticipated message of robot {s} in round {round} (commit phase)");
         let done = |r: &Self| r.inbox.anticipated.get(&(round, s)).is_some_and(|p| p.complete());
         if !self.spec.tolerant() {
             return self.wait(t, patience, false, &what, &done);
@@ -334,7 +339,7 @@ impl<T: Testbed> Robot<'_, T> {
         let _span = trace::span("fusion", Some(round));
         let id = self.id as u16;
         let others: Vec<u16> = order.iter().copied().filter(|&r| r != id).collect();
-        let phase = self.spec.phase_timeout();
+        let phase = self.spec.timeout(Phase::Fusion);
         if self.exact {
             self.absorb();
             if !self.spec.tolerant() {
@@ -342,7 +347,7 @@ impl<T: Testbed> Robot<'_, T> {
                     t,
                     phase,
                     true,
-                    &|| format!("realized increments of {others:?} in round {round}"),
+                    &|| format!("realized increments of {others:?} in round {round} (fusion phase)"),
                     &|r| others.iter().all(|s| r.holds(*s, round)),
                 )?;
             }
@@ -353,7 +358,7 @@ impl<T: Testbed> Robot<'_, T> {
             t,
             phase,
             false,
-            &|| format!("realized increments of {others:?} in round {round}"),
+            &|| format!("realized increments of {others:?} in round {round} (fusion phase)"),
             &|r| {
                 others
                     .iter()

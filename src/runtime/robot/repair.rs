@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use super::super::RuntimeError;
 use super::super::protocol::{Body, Kind};
+use super::super::spec::Phase;
 use super::super::trace;
 use super::super::transport::{Addressee, Transport};
 use super::{Entries, Robot, publish_block};
@@ -216,7 +217,7 @@ impl<T: Testbed> Robot<'_, T> {
                 }
                 return Err(RuntimeError::Timeout {
                     who: format!("robot {}", self.id),
-                    waiting_for: what(),
+                    waiting_for: format!("{} within {patience:?}", what()),
                 });
             }
             self.pump(t, left.min(REQUEST_RETRY))?;
@@ -239,7 +240,7 @@ impl<T: Testbed> Robot<'_, T> {
             if left.is_zero() {
                 return Err(RuntimeError::Timeout {
                     who: format!("robot {}", self.id),
-                    waiting_for: what(),
+                    waiting_for: format!("{} within {:?} (round phase)", what(), self.control_patience()),
                 });
             }
             self.pump(t, left.min(REQUEST_RETRY))?;
@@ -250,10 +251,7 @@ impl<T: Testbed> Robot<'_, T> {
     /// a phase timeout for a dead robot (and another for its realized message) before it
     /// goes on, so its robots wait longer before they conclude they lost touch.
     pub(super) fn control_patience(&self) -> Duration {
-        if self.spec.tolerant() {
-            self.spec.phase_timeout() * 3
-        } else {
-            self.spec.phase_timeout()
-        }
+        let round = self.spec.timeout(Phase::Round);
+        if self.spec.tolerant() { round * 3 } else { round }
     }
 }

@@ -25,7 +25,8 @@ pub use report::{EpisodeReport, Histograms, KindStats, Resilience, Sample, World
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
 
-use super::protocol::{Body, Kind, Manifest, Message, Start, id_digest};
+use super::protocol::{Body, Kind, Message, Start, id_digest};
+use super::spec::Phase;
 use super::{RuntimeError, TeamSpec};
 use crate::family::ConjugateFamily;
 use crate::round::{Referee, RoundInfo, play_episode};
@@ -66,17 +67,14 @@ fn end_round<T: Testbed>(r: &mut Remote<'_, '_, T>, info: &RoundInfo) -> Result<
         .map(|&i| i as u16)
         .filter(|i| reports.contains_key(i))
         .collect();
-    let wait_until = Instant::now() + sv.spec.phase_timeout();
+    let wait_until = Instant::now() + sv.spec.timeout(Phase::Fusion);
     while finished.iter().any(|&i| !sv.w.has_realized(i, round)) && Instant::now() < wait_until {
         sv.pump(r.t, Duration::from_millis(5))?;
     }
-    let seen: Vec<bool> = (0..sv.team()).map(|i| sv.w.has_realized(i, round)).collect();
-    sv.manifests.insert(round, seen.clone());
+    let manifest = sv.w.manifest(round);
+    sv.manifests.insert(round, manifest.clone());
     for i in sv.alive() {
-        let body = Body::Manifest(Manifest {
-            replay: false,
-            seen: seen.clone(),
-        });
+        let body = Body::Manifest(manifest.clone());
         sv.send(r.t, &Message::new(i, sv.team(), round, body))?;
     }
     // Latencies of complete rounds only (a robot that died took its timestamps with it).
@@ -269,6 +267,7 @@ pub fn run_world_watched<T: Testbed>(
     }
     let mut res = sv.res.clone();
     res.retransmitted_seen = sv.w.retransmitted_seen;
+    res.relays_unseen = sv.w.relays_unseen;
     res.requests_seen = sv.w.requests_seen;
     for m in &sv.members {
         let mut mine = m.earlier;
@@ -335,7 +334,7 @@ fn end_episode<T: Testbed>(
     }
     let byes = sv.collect(t, &|| "goodbye".into(), &alive, Kind::Bye, end_round, &|_| true)?;
     // The snapshots travel on the block topic: let it drain.
-    let deadline = Instant::now() + spec.phase_timeout();
+    let deadline = Instant::now() + spec.timeout(Phase::Round);
     while byes.keys().any(|r| !sv.w.snapshots.contains_key(&(end_round, *r))) && Instant::now() < deadline {
         sv.pump(t, Duration::from_millis(5))?;
     }

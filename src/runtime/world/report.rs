@@ -150,6 +150,9 @@ pub struct Resilience {
     pub skipped_slots: u64,
     /// Blocks the world saw again (retransmitted by a robot).
     pub retransmitted_seen: u64,
+    /// Teammates' copies of realized pieces the world had not seen from their sender:
+    /// left aside (the archive and the manifests hold only what senders published).
+    pub relays_unseen: u64,
     /// Blocks the world republished from its archive.
     pub archive_answers: u64,
     /// Request blocks seen.

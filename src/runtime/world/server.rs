@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use super::super::protocol::{
     Body, Hello, Kind, Manifest, Message, RobotCounters, Roster, RoundStart, Start, Step, monotonic_ns,
 };
+use super::super::spec::Phase;
 use super::super::trace;
 use super::super::transport::{Addressee, Topic, Transport};
 use super::super::{RuntimeError, TeamSpec};
@@ -43,8 +44,8 @@ pub(super) struct Server<'s, T: Testbed> {
     /// Per requester and (sender, round): how often it has asked; the world answers
     /// from its archive from the second time on (the peers had their chance).
     pub asked: BTreeMap<(u16, u16, u32), u32>,
-    /// Manifests of the episode so far: round → robots seen.
-    pub manifests: BTreeMap<u32, Vec<bool>>,
+    /// Manifests of the episode so far: round → robots seen and their digests.
+    pub manifests: BTreeMap<u32, Manifest>,
     pub res: Resilience,
     pub running: bool,
     /// The current episode.
@@ -215,7 +216,12 @@ impl<T: Testbed> Server<'_, T> {
         round: u32,
         also: &dyn Fn(&Message<T>) -> bool,
     ) -> Result<BTreeMap<u16, Message<T>>, RuntimeError> {
-        let deadline = Instant::now() + self.spec.phase_timeout();
+        let phase = match kind {
+            Kind::Act => Phase::Act,
+            Kind::RoundDone => Phase::Fusion,
+            _ => Phase::Round,
+        };
+        let deadline = Instant::now() + self.spec.timeout(phase);
         let mut got: BTreeMap<u16, Message<T>> = BTreeMap::new();
         loop {
             for &r in from {
@@ -242,7 +248,8 @@ impl<T: Testbed> Server<'_, T> {
                     return Err(RuntimeError::RobotSilent {
                         robots: waiting,
                         what: what(),
-                        after: self.spec.phase_timeout(),
+                        after: self.spec.timeout(phase),
+                        phase: phase.name(),
                     });
                 }
                 for r in waiting {
@@ -301,15 +308,16 @@ impl<T: Testbed> Server<'_, T> {
                     }),
                 ),
             )?;
-            for (&mr, seen) in &self.manifests {
+            for (&mr, m) in &self.manifests {
                 let body = Body::Manifest(Manifest {
                     replay: true,
-                    seen: seen.clone(),
+                    ..m.clone()
                 });
                 self.send(t, &Message::new(r, team, mr, body))?;
             }
-            // Half a phase: the robots already admitted are waiting for the round start.
-            let deadline = Instant::now() + self.spec.phase_timeout() / 2;
+            // Half the repair timeout: the robots already admitted are waiting for the
+            // round start.
+            let deadline = Instant::now() + self.spec.timeout(Phase::Repair) / 2;
             let ready = loop {
                 if self.w.pop(Kind::Ready, r, Some(round), &|_| true).is_some() {
                     break true;

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 use hdrhistogram::Histogram;
 
-use super::super::protocol::{Kind, Message};
+use super::super::protocol::{Kind, Manifest, Message, block_digest};
 use super::super::robot::FUTURE_ROUNDS;
 use super::super::transport::{Origin, Topic};
 use super::report::{Histograms, KindStats};
@@ -33,6 +33,8 @@ pub(super) struct Watch<T: Testbed> {
     pub rejected_by_cause: BTreeMap<String, u64>,
     pub rejected_control: u64,
     pub retransmitted_seen: u64,
+    /// See [`super::report::Resilience::relays_unseen`].
+    pub relays_unseen: u64,
     pub requests_seen: u64,
     pub hist: Histograms,
     /// Every block publisher admitted for robot i (from its Hellos): blocks on robot i's
@@ -68,6 +70,7 @@ impl<T: Testbed> Watch<T> {
             rejected_by_cause: BTreeMap::new(),
             rejected_control: 0,
             retransmitted_seen: 0,
+            relays_unseen: 0,
             requests_seen: 0,
             hist: Histograms::new(),
             publishers: vec![Vec::new(); usize::from(team)],
@@ -144,17 +147,24 @@ impl<T: Testbed> Watch<T> {
         };
         // Only the port the world admitted for a robot speaks on its stream; an
         // observer's stream is read, counted and refused.
-        match origin {
-            Origin::Unchecked => {}
+        let m = view.meta();
+        // Whether the block came on its sender's own stream (`false`: a teammate
+        // republished it; unknown without publisher ids, taken as the sender's).
+        let original = match origin {
+            Origin::Unchecked => true,
             Origin::Observer(..) => return self.reject("ObserverStream"),
             Origin::World(_) => return self.reject("NotAdmitted"),
             Origin::Robot(i, id) => {
                 if !self.publishers.get(i).is_some_and(|ids| ids.contains(&id)) {
                     return self.reject("NotAdmitted");
                 }
+                i == usize::from(m.sender)
             }
+        };
+        // A teammate republishes only realized pieces in another's name (repair).
+        if !original && !matches!(m.kind, BlockKind::Realized | BlockKind::ResourceRealized) {
+            return self.reject("ForgedRelay");
         }
-        let m = view.meta();
         if m.round > self.current_round.saturating_add(FUTURE_ROUNDS) {
             return self.reject("FarFuture");
         }
@@ -184,11 +194,16 @@ impl<T: Testbed> Watch<T> {
                 match self.archive.get(&(m.round, m.sender, kind.code())) {
                     Some(held) if held == bytes => self.retransmitted_seen += 1,
                     // The first copy is the one kept; a different one under the same id
-                    // is a conflicting replay.
-                    Some(_) => self.reject("ConflictingReplay"),
-                    None => {
+                    // is a conflicting replay from the sender, a forgery from a teammate.
+                    Some(_) if original => self.reject("ConflictingReplay"),
+                    Some(_) => self.reject("ForgedRelay"),
+                    // The archive (and so the manifests' digests) holds only what a
+                    // sender published itself; a teammate's copy of a block the world
+                    // has not seen from its sender is left aside.
+                    None if original => {
                         self.archive.insert((m.round, m.sender, kind.code()), bytes.to_vec());
                     }
+                    None => self.relays_unseen += 1,
                 }
             }
             // Anticipated pieces are kept too (the first copy), so that a robot whose
@@ -224,6 +239,30 @@ impl<T: Testbed> Watch<T> {
     }
 
     /// Whether the realized message (both pieces) of (sender, round) has been seen.
+    /// The manifest of `round`: the robots whose realized message the world has seen,
+    /// and the digests of its pieces.
+    pub fn manifest(&self, round: u32) -> Manifest {
+        let mut digests = Vec::new();
+        let seen = (0..self.team)
+            .map(|i| {
+                let pieces = [BlockKind::Realized, BlockKind::ResourceRealized]
+                    .map(|k| self.archive.get(&(round, i, k.code())).map(|b| block_digest(b)));
+                match pieces {
+                    [Some(a), Some(b)] => {
+                        digests.push([a, b]);
+                        true
+                    }
+                    _ => false,
+                }
+            })
+            .collect();
+        Manifest {
+            replay: false,
+            seen,
+            digests,
+        }
+    }
+
     pub fn has_realized(&self, sender: u16, round: u32) -> bool {
         [BlockKind::Realized, BlockKind::ResourceRealized]
             .iter()
@@ -235,6 +274,7 @@ impl<T: Testbed> Watch<T> {
 mod tests {
     use super::*;
     use crate::runtime::protocol::{Body, Hello};
+    use crate::runtime::testing::realized;
     use crate::testbed::rocksample::{Action, RockSample, RsConfig};
 
     fn act(robot: u16) -> Vec<u8> {
@@ -288,5 +328,47 @@ mod tests {
         // A transport without publisher ids checks nothing.
         w.take(Topic::Actions, Origin::Unchecked, &act(2));
         assert_eq!(w.control.len(), 4);
+    }
+
+    /// The archive, and so the manifest's digests, holds what a sender published on its
+    /// own stream: a teammate's copy is compared with it (a different one is a forged
+    /// relay), a teammate's copy of a block not seen from its sender is left aside, and
+    /// a teammate may not publish an anticipated piece in another's name.
+    #[test]
+    fn the_archive_and_the_manifest_hold_only_what_senders_published() {
+        let mut w = Watch::<RockSample>::new(&RsConfig::new(7, 8, 3), 3);
+        for (r, id) in [(0, 10), (1, 11), (2, 12)] {
+            w.admit_publisher(r, id);
+        }
+        let genuine = realized(1, BlockKind::Realized, 1.0);
+        let resource = realized(1, BlockKind::ResourceRealized, 1.0);
+        // Robot 2 relays robot 1's realized block before robot 1's own arrives.
+        w.take(Topic::Blocks, Origin::Robot(2, 12), &genuine);
+        assert_eq!((w.relays_unseen, w.archive.len()), (1, 0));
+        w.take(Topic::Blocks, Origin::Robot(1, 11), &genuine);
+        w.take(Topic::Blocks, Origin::Robot(1, 11), &resource);
+        // A faithful relay, then a forged one with the same ids.
+        w.take(Topic::Blocks, Origin::Robot(0, 10), &genuine);
+        assert_eq!(w.retransmitted_seen, 1);
+        w.take(
+            Topic::Blocks,
+            Origin::Robot(0, 10),
+            &realized(1, BlockKind::Realized, 2.0),
+        );
+        assert_eq!(w.rejected_by_cause.get("ForgedRelay"), Some(&1));
+        assert_eq!(w.archive[&(0, 1, BlockKind::Realized.code())], genuine);
+        let m = w.manifest(0);
+        assert_eq!(m.seen, vec![false, true, false]);
+        assert_eq!(
+            m.digests_of(1),
+            Some(&[block_digest(&genuine), block_digest(&resource)])
+        );
+        assert_eq!(m.digests_of(0), None);
+        // An anticipated piece in robot 1's name on robot 0's stream.
+        let mut ant = realized(1, BlockKind::Realized, 1.0);
+        ant[7] = BlockKind::Anticipated.code();
+        let before = w.rejected_by_cause.get("ForgedRelay").copied();
+        w.take(Topic::Blocks, Origin::Robot(0, 10), &ant);
+        assert_eq!(w.rejected_by_cause.get("ForgedRelay").copied(), before.map(|n| n + 1));
     }
 }
