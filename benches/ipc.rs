@@ -10,11 +10,14 @@
 //! 2. **Commitment round**: a chain of n = 2, 3, 5, 8, 16 robot processes, no-op planning.
 //! 3. **Bandwidth**: one publisher to n = 1, 3 subscriber processes.
 //! 4. **CPU** of a waiting robot in blocking, spin-then-block and spinning modes.
+//! 5. **Wait modes**: for n = 3 and 8, the chain of part 2 and a RockSample team
+//!    (`fedaif team`, its commitment phase) in each wait mode of a team: blocking,
+//!    spin-then-block (50 µs) and spinning.
 //!
 //! Run: `cargo bench --bench ipc` (about 2 minutes on a 2-core VM); `-- --quick` for the
 //! seconds-long CI run; `-- --report PATH` also writes the report to PATH; `-- --json
 //! PATH` its figures as JSON (what `fedaif report` draws); `-- --only
-//! hop,chain,bw,cpu` runs only those parts. What is
+//! hop,chain,bw,cpu,modes` runs only those parts. What is
 //! measured and how to read it: `docs/benchmarks.md`.
 
 mod ipc {
@@ -39,7 +42,7 @@ use ipc::chain::{ChainParams, ChainResult};
 use ipc::common::{self, Group, Size, run_id, scratch};
 use ipc::cpu::{CpuParams, CpuResult};
 use ipc::hop::{HopParams, HopResult, Wait};
-use ipc::report::{Bandwidth, Chain, Cpu, HopKey, Report};
+use ipc::report::{Bandwidth, Chain, Cpu, HopKey, Mode, Report};
 
 /// Iteration counts and time caps of one run.
 #[derive(Debug, Clone)]
@@ -58,7 +61,10 @@ struct Plan {
     bw_ns: Vec<usize>,
     bw_secs: f64,
     cpu_secs: f64,
-    /// Parts to run (`--only hop,chain,bw,cpu`); empty: all.
+    /// Team sizes of the wait-mode part, and the episodes of each team run there.
+    mode_ns: Vec<usize>,
+    mode_episodes: usize,
+    /// Parts to run (`--only hop,chain,bw,cpu,modes`); empty: all.
     only: Vec<String>,
 }
 
@@ -85,6 +91,8 @@ impl Plan {
                 bw_ns: vec![1, 3],
                 bw_secs: 0.02,
                 cpu_secs: 0.1,
+                mode_ns: vec![3],
+                mode_episodes: 2,
                 only: Vec::new(),
             }
         } else {
@@ -102,6 +110,8 @@ impl Plan {
                 bw_ns: vec![1, 3],
                 bw_secs: 1.0,
                 cpu_secs: 1.0,
+                mode_ns: vec![3, 8],
+                mode_episodes: 20,
                 only: Vec::new(),
             }
         }
@@ -216,6 +226,9 @@ fn run_all(plan: &Plan, dir: &Path) -> Result<Report> {
     if plan.runs("cpu") {
         cpu_all(plan, dir, &mut report)?;
     }
+    if plan.runs("modes") {
+        modes_all(plan, dir, &mut report)?;
+    }
     report.cleaned = cleaned_before + fedaif::runtime::iox2::cleanup_dead_nodes().unwrap_or(0);
     report.files_before = files_before;
     report.files_after = iceoryx2_files();
@@ -298,41 +311,110 @@ fn hop_all(plan: &Plan, dir: &Path, sizes: &[Size], report: &mut Report) -> Resu
 }
 
 fn chain_all(plan: &Plan, dir: &Path, report: &mut Report) -> Result<()> {
-    let entries = common::sizes()[1].entries; // the 64 B block
     for &n in &plan.chain_ns {
-        let run = run_id("c");
-        let mut g = Group::new();
-        let outs: Vec<PathBuf> = (0..n).map(|i| dir.join(format!("{run}-{i}.json"))).collect();
-        for id in (0..n).rev() {
-            g.spawn(
-                "chain",
-                &ChainParams {
-                    run: run.clone(),
-                    n,
-                    id,
-                    warmup: plan.chain_warmup,
-                    rounds: plan.chain_rounds,
-                    max_secs: plan.chain_max_secs,
-                    entries,
-                    out: outs[id].clone(),
-                },
-            )?;
-        }
-        g.wait(limit(plan, plan.chain_max_secs))
-            .with_context(|| format!("commitment chain, n = {n}"))?;
-        let ts: Vec<ChainResult> = outs.iter().map(|o| common::read_result(o)).collect::<Result<_>>()?;
-        let rounds = ts.iter().map(|r| r.t_ns.len()).min().unwrap_or(0);
-        let mut chain = Vec::with_capacity(rounds);
-        let mut hops = Vec::with_capacity(rounds * (n - 1));
-        for r in 0..rounds {
-            chain.push(ts[n - 1].t_ns[r].saturating_sub(ts[0].t_ns[r]));
-            for i in 1..n {
-                hops.push(ts[i].t_ns[r].saturating_sub(ts[i - 1].t_ns[r]));
-            }
-        }
-        report.chains.push(Chain { n, chain, hops });
+        report.chains.push(chain_of(plan, dir, n, None)?);
     }
     Ok(())
+}
+
+/// One commitment chain of `n` robot processes waiting as `wait` says.
+fn chain_of(plan: &Plan, dir: &Path, n: usize, wait: Option<Duration>) -> Result<Chain> {
+    let entries = common::sizes()[1].entries; // the 64 B block
+    let run = run_id("c");
+    let mut g = Group::new();
+    let outs: Vec<PathBuf> = (0..n).map(|i| dir.join(format!("{run}-{i}.json"))).collect();
+    for id in (0..n).rev() {
+        g.spawn(
+            "chain",
+            &ChainParams {
+                run: run.clone(),
+                n,
+                id,
+                warmup: plan.chain_warmup,
+                rounds: plan.chain_rounds,
+                max_secs: plan.chain_max_secs,
+                entries,
+                out: outs[id].clone(),
+                wait,
+            },
+        )?;
+    }
+    g.wait(limit(plan, plan.chain_max_secs))
+        .with_context(|| format!("commitment chain, n = {n}"))?;
+    let ts: Vec<ChainResult> = outs.iter().map(|o| common::read_result(o)).collect::<Result<_>>()?;
+    let rounds = ts.iter().map(|r| r.t_ns.len()).min().unwrap_or(0);
+    let mut chain = Vec::with_capacity(rounds);
+    let mut hops = Vec::with_capacity(rounds * (n - 1));
+    for r in 0..rounds {
+        chain.push(ts[n - 1].t_ns[r].saturating_sub(ts[0].t_ns[r]));
+        for i in 1..n {
+            hops.push(ts[i].t_ns[r].saturating_sub(ts[i - 1].t_ns[r]));
+        }
+    }
+    Ok(Chain { n, chain, hops })
+}
+
+/// Part 5: for each team size and wait mode, the no-op chain and a RockSample team
+/// (`fedaif team`, the same executable a user runs) whose report gives its commitment
+/// phase and hop.
+fn modes_all(plan: &Plan, dir: &Path, report: &mut Report) -> Result<()> {
+    let modes: [(&'static str, Option<Duration>, &[&str]); 3] = [
+        ("blocking", None, &["--wait-mode", "blocking"]),
+        (
+            "spin-then-block 50 µs",
+            Some(Duration::from_micros(50)),
+            &["--wait-mode", "spin-then-block", "--spin-us", "50"],
+        ),
+        ("spin", Some(Duration::MAX), &["--wait-mode", "spin"]),
+    ];
+    for &n in &plan.mode_ns {
+        for (mode, wait, args) in modes {
+            let chain = chain_of(plan, dir, n, wait)?;
+            let team = team_latency(plan, dir, n, args).with_context(|| format!("RockSample team, n = {n}, {mode}"))?;
+            report.modes.push(Mode { mode, chain, team });
+        }
+    }
+    Ok(())
+}
+
+/// Run `fedaif team` (RockSample, seed 1) with `args` and read the latency percentiles
+/// of its JSON report (µs): commitment phase and hop.
+fn team_latency(plan: &Plan, dir: &Path, n: usize, args: &[&str]) -> Result<serde_json::Value> {
+    let run = run_id("t");
+    let json = dir.join(format!("{run}.json"));
+    let log = dir.join(format!("{run}.log"));
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_fedaif"))
+        .args(["team", "--run", &run, "--robots", &n.to_string(), "--seed", "1"])
+        .args(["--episodes", &plan.mode_episodes.to_string()])
+        .args(args)
+        .arg("--json")
+        .arg(&json)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(&log)?)
+        .spawn()
+        .context("starting fedaif team")?;
+    let patience = Duration::from_secs(if plan.quick { 60 } else { 300 });
+    let deadline = Instant::now() + patience;
+    let status = loop {
+        if let Some(s) = child.try_wait()? {
+            break s;
+        }
+        if Instant::now() > deadline {
+            // SIGTERM: the launcher stops its team and removes its files.
+            let _ = std::process::Command::new("kill")
+                .args(["-TERM", &child.id().to_string()])
+                .status();
+            let _ = child.wait();
+            bail!("fedaif team did not finish within {patience:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    if !status.success() {
+        let err = std::fs::read_to_string(&log).unwrap_or_default();
+        bail!("fedaif team failed: {status}: {err}");
+    }
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json)?)?;
+    Ok(r["latency_us"].clone())
 }
 
 fn bandwidth_all(plan: &Plan, dir: &Path, sizes: &[Size], report: &mut Report) -> Result<()> {

@@ -26,6 +26,9 @@ pub struct ChainParams {
     /// Entries of each robot's block.
     pub entries: usize,
     pub out: PathBuf,
+    /// How the robots wait ([`fedaif::runtime::iox2::Iox2::set_spin`]); `None`: blocking.
+    #[serde(default)]
+    pub wait: Option<Duration>,
 }
 
 /// Per measured round: robot 0's publish time, or robot i's receipt of i − 1's block (ns).
@@ -35,7 +38,7 @@ pub struct ChainResult {
 }
 
 pub fn robot(p: ChainParams) -> Result<()> {
-    let mut t = fedaif_open(&p.run, p.id, p.n, p.n, None)?;
+    let mut t = fedaif_open(&p.run, p.id, p.n, p.n, p.wait)?;
     let (idx, val) = entries(p.entries);
     let me = p.id as u16;
     let last = (p.n - 1) as u16;

@@ -37,6 +37,14 @@ pub struct Chain {
     pub hops: Vec<u64>,
 }
 
+/// One (team size, wait mode) of part 5: the no-op chain and a RockSample team.
+pub struct Mode {
+    pub mode: &'static str,
+    pub chain: Chain,
+    /// The team report's `latency_us` (percentiles in µs per phase).
+    pub team: serde_json::Value,
+}
+
 pub struct Bandwidth {
     pub variant: &'static str,
     pub n: usize,
@@ -60,6 +68,7 @@ pub struct Report {
     pub chains: Vec<Chain>,
     pub bandwidth: Vec<Bandwidth>,
     pub cpu: Vec<Cpu>,
+    pub modes: Vec<Mode>,
     pub cleaned: usize,
     pub files_before: Vec<String>,
     pub files_after: Vec<String>,
@@ -179,12 +188,26 @@ impl Report {
                 })
             })
             .collect();
+        let modes: Vec<serde_json::Value> = self
+            .modes
+            .iter()
+            .map(|m| {
+                serde_json::json!({
+                    "mode": m.mode,
+                    "n": m.chain.n,
+                    "chain": pct(&q(&m.chain.chain, 1.0)),
+                    "chain_hop": pct(&q(&m.chain.hops, 1.0)),
+                    "team": m.team,
+                })
+            })
+            .collect();
         serde_json::json!({
             "quick": self.quick,
             "pinned": self.pinned,
             "elapsed_s": self.elapsed.as_secs_f64(),
             "hops": hops,
             "chains": chains,
+            "modes": modes,
         })
     }
 
@@ -215,9 +238,48 @@ impl Report {
         self.chain_table(&mut s);
         self.bandwidth_table(&mut s);
         self.cpu_table(&mut s);
+        self.modes_table(&mut s);
         self.targets(&mut s);
         self.files(&mut s);
         s
+    }
+
+    fn modes_table(&self, s: &mut String) {
+        if self.modes.is_empty() {
+            return;
+        }
+        let _ = writeln!(
+            s,
+            "## 5. Wait modes: the no-op chain beside a RockSample team (`fedaif team --wait-mode`)\n\n\
+             Chain: part 2's chain in that wait mode. Team: `fedaif team --robots n --seed 1`, its \
+             commitment phase (round start to the last robot's anticipated message, so one hop more \
+             than the chain, plus planning) and its hop. µs, p50 / p99.\n"
+        );
+        let _ = writeln!(
+            s,
+            "| n | wait mode | chain | chain hop | team commitment phase | team hop | team rounds |\n|---:|---|---:|---:|---:|---:|---:|"
+        );
+        let team = |v: &serde_json::Value, k: &str| {
+            let f = |p: &str| v[k][p].as_f64().map_or("–".to_string(), |u| us(u * 1e3));
+            format!("{} / {}", f("p50"), f("p99"))
+        };
+        for m in &self.modes {
+            let (c, h) = (q(&m.chain.chain, 1.0), q(&m.chain.hops, 1.0));
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} / {} | {} / {} | {} | {} | {} |",
+                m.chain.n,
+                m.mode,
+                us(c.p50),
+                us(c.p99),
+                us(h.p50),
+                us(h.p99),
+                team(&m.team, "commitment"),
+                team(&m.team, "hop"),
+                m.team["commitment"]["count"].as_u64().unwrap_or(0),
+            );
+        }
+        let _ = writeln!(s);
     }
 
     fn hop_tables(&self, s: &mut String) {
