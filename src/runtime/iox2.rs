@@ -263,6 +263,28 @@ fn io<E: std::error::Error + Send + Sync + 'static>(what: &'static str) -> impl 
     }
 }
 
+/// Wait until the doorbell `listener` has a ring to read or `timeout` has passed, to the
+/// microsecond. (iceoryx2's `Listener::timed_wait` sets the socket's receive timeout,
+/// which the kernel rounds to its clock ticks: a wait of 0.2 ms took 8 ms here, so every
+/// short wait of a tolerant robot cost a whole tick or two.) `ppoll` on the listener's
+/// descriptor sleeps on a high-resolution timer instead. The ring is left for the
+/// caller's `try_wait` to consume. A signal ends the wait early (the caller checks it).
+fn wait_readable(listener: &Listener<ipc::Service>, timeout: Duration) -> Result<(), TransportError> {
+    use rustix::event::{PollFd, PollFlags, Timespec, poll};
+    // SAFETY: the descriptor belongs to `listener`, which outlives this call, and it is
+    // only polled here, never closed or read.
+    let fd = unsafe { std::os::fd::BorrowedFd::borrow_raw(listener.file_descriptor().native_handle()) };
+    let mut fds = [PollFd::new(&fd, PollFlags::IN)];
+    let ts = Timespec {
+        tv_sec: timeout.as_secs() as i64,
+        tv_nsec: i64::from(timeout.subsec_nanos()),
+    };
+    match poll(&mut fds, Some(&ts)) {
+        Ok(_) | Err(rustix::io::Errno::INTR) => Ok(()),
+        Err(e) => Err(io("waiting on the doorbell")(std::io::Error::from(e))),
+    }
+}
+
 /// Remove what crashed fedaif processes left behind (dead nodes and their services).
 /// Returns the number of dead nodes cleaned.
 pub fn cleanup_dead_nodes() -> Result<usize, TransportError> {
@@ -1106,12 +1128,7 @@ impl Transport for Iox2 {
             if left.is_zero() {
                 return Ok(0);
             }
-            match self.listener.timed_wait(|_| {}, left.min(Duration::from_millis(100))) {
-                // A signal (any the iceoryx2 handler catches) interrupts the wait: stop
-                // only if it was a termination request, otherwise keep waiting.
-                Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
-                Err(e) => return Err(io("waiting on the doorbell")(e)),
-            }
+            wait_readable(&self.listener, left.min(Duration::from_millis(100)))?;
             self.check_signal()?;
         }
     }
