@@ -5,7 +5,7 @@
 
 mod common;
 use common::wait_with_deadline;
-use common::{exe, iox_files, pids_with};
+use common::{exe, iox_files, pids_with, run_bounded, soak_command, text};
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -25,6 +25,13 @@ fn wait_for_team(run: &str, n: usize) {
         assert!(Instant::now() < deadline, "the team of run {run} did not start");
         std::thread::sleep(Duration::from_millis(5));
     }
+}
+
+/// The process id of robot `id` of run `run` (there must be exactly one).
+fn robot_pid(run: &str, id: usize) -> i32 {
+    let pids = pids_with(&format!("robot --run {run} --id {id}"));
+    assert_eq!(pids.len(), 1, "robot {id} of run {run}: {pids:?}");
+    pids[0]
 }
 
 fn kill(pid: i32, sig: i32) {
@@ -556,31 +563,13 @@ fn soak_check(testbed: &[&str], minutes: &str, kill_every: &str, min_episodes: u
     std::fs::create_dir_all(&dir).unwrap();
     let json = dir.join("soak.json");
     let run = format!("soak-{tag}-{}", std::process::id());
-    let mut child = Command::new(exe())
-        .args([
-            "soak",
-            "--run",
-            &run,
-            "--robots",
-            "3",
-            "--seed",
-            "5",
-            "--minutes",
-            minutes,
-        ])
-        .args(testbed)
+    let mut cmd = soak_command(&run, minutes);
+    cmd.args(testbed)
         .args(["--drop", "0.2", "--delay", "2", "--dup", "0.1", "--reorder"])
         .args(["--kill-every", kill_every])
-        .args(["--phase-timeout", "3", "--json", json.to_str().unwrap()])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let status = wait_with_deadline(&mut child, Duration::from_secs(80), "the soak");
-    let mut out = String::new();
-    let mut err = String::new();
-    std::io::Read::read_to_string(child.stdout.as_mut().unwrap(), &mut out).unwrap();
-    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+        .args(["--phase-timeout", "3", "--json", json.to_str().unwrap()]);
+    let (output, _) = run_bounded(&mut cmd, Duration::from_secs(80), "the soak");
+    let (status, out, err) = (output.status, text(&output.stdout), text(&output.stderr));
     assert!(status.success(), "{tag}: {status}\n{out}\n{err}");
     assert!(err.contains("killed robot"), "{tag}: {err}");
     assert!(
@@ -653,29 +642,11 @@ fn retransmissions_changed_by_a_lying_robot_are_refused_by_their_digest() {
     let run = format!("liar-{}", std::process::id());
     let json = std::env::temp_dir().join(format!("fedaif-liar-{}.json", std::process::id()));
     let _removed = common::RemovedAtEnd(json.clone());
-    let mut child = Command::new(exe())
-        .args([
-            "soak",
-            "--run",
-            &run,
-            "--robots",
-            "3",
-            "--seed",
-            "5",
-            "--minutes",
-            "0.2",
-        ])
-        .args(["--drop", "0.3", "--corrupt-relays", "0", "--phase-timeout", "3"])
-        .args(["--json", json.to_str().unwrap()])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let status = wait_with_deadline(&mut child, Duration::from_secs(60), "the soak");
-    let mut out = String::new();
-    let mut err = String::new();
-    std::io::Read::read_to_string(child.stdout.as_mut().unwrap(), &mut out).unwrap();
-    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    let mut cmd = soak_command(&run, "0.2");
+    cmd.args(["--drop", "0.3", "--corrupt-relays", "0", "--phase-timeout", "3"])
+        .args(["--json", json.to_str().unwrap()]);
+    let (output, _) = run_bounded(&mut cmd, Duration::from_secs(60), "the soak");
+    let (status, out, err) = (output.status, text(&output.stdout), text(&output.stderr));
     assert!(status.success(), "{status}\n{out}\n{err}");
     // Robot 0 says at each episode's end how many blocks it has changed so far.
     let lies: u64 = err
@@ -754,12 +725,11 @@ fn a_stopped_robot_fails_a_strict_run_after_the_timeout_of_its_phase() {
         .unwrap();
     wait_for_team(&run, 5);
     std::thread::sleep(Duration::from_millis(500));
-    let robot = pids_with(&format!("robot --run {run} --id 1"));
-    assert_eq!(robot.len(), 1, "robot 1 of run {run}: {robot:?}");
-    let _stopped = Stopped(robot[0]);
+    let robot = robot_pid(&run, 1);
+    let _stopped = Stopped(robot);
     assert!(child.try_wait().unwrap().is_none(), "the team ended before the stop");
     let stopped_at = Instant::now();
-    kill(robot[0], 19); // SIGSTOP
+    kill(robot, 19); // SIGSTOP
     let status = wait_with_deadline(&mut child, Duration::from_secs(30), "the team with a stopped robot");
     let took = stopped_at.elapsed();
     let mut err = String::new();
@@ -1309,18 +1279,17 @@ fn a_termination_request_followed_by_another_signal_is_not_lost() {
     wait_for_team(&run, 5);
     // Let the team get into its rounds (past the handshake).
     std::thread::sleep(Duration::from_millis(1500));
-    let robot = pids_with(&format!("robot --run {run} --id 1"));
-    assert_eq!(robot.len(), 1, "{robot:?}");
+    let robot = robot_pid(&run, 1);
     let sent = Instant::now();
     let py = format!(
         "import os, signal, time; os.kill({0}, signal.SIGSTOP); time.sleep(0.05); \
          os.kill({0}, signal.SIGTERM); os.kill({0}, signal.SIGURG); os.kill({0}, signal.SIGCONT)",
-        robot[0]
+        robot
     );
     assert!(Command::new("python3").args(["-c", &py]).status().unwrap().success());
-    while Path::new(&format!("/proc/{}", robot[0])).exists() && sent.elapsed() < Duration::from_secs(20) {
+    while Path::new(&format!("/proc/{}", robot)).exists() && sent.elapsed() < Duration::from_secs(20) {
         // A zombie until the launcher reaps it: its state is Z.
-        let stat = std::fs::read_to_string(format!("/proc/{}/stat", robot[0])).unwrap_or_default();
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", robot)).unwrap_or_default();
         if stat.split(") ").nth(1).is_some_and(|s| s.starts_with('Z')) {
             break;
         }

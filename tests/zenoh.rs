@@ -5,10 +5,10 @@
 #![cfg(feature = "zenoh")]
 
 mod common;
-use common::{exe, pids_with, wait_with_deadline};
+use common::{exe, pids_with, run_bounded, soak_command, text};
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use fedaif::runtime::iox2::Role;
@@ -33,38 +33,6 @@ fn scratch(tag: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
-}
-
-/// Run `cmd` to its end within `limit` (killed and failed after it), collecting its
-/// output.
-fn run_bounded(cmd: &mut Command, limit: Duration, what: &str) -> (Output, Duration) {
-    let began = Instant::now();
-    let mut child = cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
-    // Read the pipes on threads, so that a chatty child never blocks on a full pipe.
-    let mut out = child.stdout.take().unwrap();
-    let mut err = child.stderr.take().unwrap();
-    let out_t = std::thread::spawn(move || {
-        let mut s = Vec::new();
-        let _ = std::io::Read::read_to_end(&mut out, &mut s);
-        s
-    });
-    let err_t = std::thread::spawn(move || {
-        let mut s = Vec::new();
-        let _ = std::io::Read::read_to_end(&mut err, &mut s);
-        s
-    });
-    let status = wait_with_deadline(&mut child, limit, what);
-    let took = began.elapsed();
-    let output = Output {
-        status,
-        stdout: out_t.join().unwrap(),
-        stderr: err_t.join().unwrap(),
-    };
-    (output, took)
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
 }
 
 /// Every registered testbed as a team of real processes over Zenoh on loopback equals
@@ -204,22 +172,11 @@ fn a_soak_over_zenoh_repairs_to_the_centralized_posterior() {
     let json = dir.join("soak.json");
     let run = format!("zsoak-{}", std::process::id());
     let listen = endpoint();
-    let mut cmd = Command::new(exe());
-    cmd.args([
-        "soak",
-        "--run",
-        &run,
-        "--robots",
-        "3",
-        "--seed",
-        "5",
-        "--minutes",
-        "0.2",
-    ])
-    .args(["--transport", "zenoh", "--zenoh-listen", &listen])
-    .args(["--drop", "0.2", "--delay", "2", "--dup", "0.1", "--reorder"])
-    .args(["--kill-every", "5", "--phase-timeout", "3"])
-    .args(["--json", json.to_str().unwrap()]);
+    let mut cmd = soak_command(&run, "0.2");
+    cmd.args(["--transport", "zenoh", "--zenoh-listen", &listen])
+        .args(["--drop", "0.2", "--delay", "2", "--dup", "0.1", "--reorder"])
+        .args(["--kill-every", "5", "--phase-timeout", "3"])
+        .args(["--json", json.to_str().unwrap()]);
     let (out, _) = run_bounded(&mut cmd, Duration::from_secs(80), "the soak over Zenoh");
     let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));
     assert!(out.status.success(), "{}\n{stdout}\n{stderr}", out.status);

@@ -1,6 +1,6 @@
 //! Helpers shared by the integration tests that start processes.
 
-use std::process::{Child, ExitStatus};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::time::{Duration, Instant};
 
 /// Wait for `child` up to `limit`; stop it (and fail) if it takes longer: SIGTERM, so
@@ -27,6 +27,60 @@ pub fn wait_with_deadline(child: &mut Child, limit: Duration, what: &str) -> Exi
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+/// Run `cmd` to its end within `limit` (stopped and failed after it, as
+/// [`wait_with_deadline`] does), collecting its output.
+#[allow(dead_code)]
+pub fn run_bounded(cmd: &mut Command, limit: Duration, what: &str) -> (Output, Duration) {
+    let began = Instant::now();
+    let mut child = cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    // Read the pipes on threads, so that a chatty child never blocks on a full pipe.
+    let mut out = child.stdout.take().unwrap();
+    let mut err = child.stderr.take().unwrap();
+    let out_t = std::thread::spawn(move || {
+        let mut s = Vec::new();
+        let _ = std::io::Read::read_to_end(&mut out, &mut s);
+        s
+    });
+    let err_t = std::thread::spawn(move || {
+        let mut s = Vec::new();
+        let _ = std::io::Read::read_to_end(&mut err, &mut s);
+        s
+    });
+    let status = wait_with_deadline(&mut child, limit, what);
+    let took = began.elapsed();
+    let output = Output {
+        status,
+        stdout: out_t.join().unwrap(),
+        stderr: err_t.join().unwrap(),
+    };
+    (output, took)
+}
+
+/// Output bytes as text.
+#[allow(dead_code)]
+pub fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// The soak tests' team: `fedaif soak --run RUN --robots 3 --seed 5 --minutes MINUTES`,
+/// for the caller to add its transport, faults and outputs.
+#[allow(dead_code)]
+pub fn soak_command(run: &str, minutes: &str) -> Command {
+    let mut c = Command::new(exe());
+    c.args([
+        "soak",
+        "--run",
+        run,
+        "--robots",
+        "3",
+        "--seed",
+        "5",
+        "--minutes",
+        minutes,
+    ]);
+    c
 }
 
 /// A RockSample team specification: RS(7,8), `robots` robots, seed 3, first trial 5.
