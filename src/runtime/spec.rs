@@ -211,17 +211,17 @@ impl<T: Testbed> TeamSpec<T> {
         }
         let phases = Phase::ALL
             .into_iter()
-            .filter_map(|p| settings.phases.get(p).map(|d| (p.name(), d)));
+            .filter_map(|p| settings.phases.get(p).map(|d| (format!("{} timeout", p.name()), d)));
         for (name, d) in [
-            ("startup timeout", settings.startup_timeout),
-            ("phase timeout", settings.phase_timeout),
-            ("wait", settings.wait),
+            ("startup timeout".to_string(), settings.startup_timeout),
+            ("phase timeout".to_string(), settings.phase_timeout),
+            ("wait".to_string(), settings.wait),
         ]
         .into_iter()
         .chain(phases)
         {
             if d < Duration::from_millis(1) || d > Duration::from_secs(86_400) {
-                return Err(SpecError::Range(format!("{name} timeout {d:?}: need 1 ms to 1 day")));
+                return Err(SpecError::Range(format!("{name} {d:?}: need 1 ms to 1 day")));
             }
         }
         if settings.trial.checked_add(settings.episodes).is_none() {
