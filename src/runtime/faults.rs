@@ -16,7 +16,7 @@ use rand::Rng;
 use super::transport::{Addressee, Fill, Origin, Topic, Transport, TransportError};
 use crate::family::SparseVec;
 use crate::rng::{Purpose, stream};
-use crate::wire::{self, BlockKind};
+use crate::wire;
 
 /// What to inject on each link.
 #[derive(Debug, Clone, PartialEq)]
@@ -154,7 +154,7 @@ impl<T: Transport> Faulty<T> {
         let view = wire::decode(bytes).ok()?;
         let meta = view.meta();
         let relayed = u32::from(meta.sender) != self.receiver;
-        if !relayed || !matches!(meta.kind, BlockKind::Realized | BlockKind::ResourceRealized) || view.is_empty() {
+        if !relayed || !meta.kind.is_realized_piece() || view.is_empty() {
             return None;
         }
         let (idx, mut val): (Vec<u32>, Vec<f64>) = view.iter().unzip();
@@ -172,10 +172,7 @@ impl<T: Transport> Faulty<T> {
         fill: &mut Fill<'_>,
     ) -> Result<(), TransportError> {
         if topic != Topic::Blocks || !self.cfg.corrupt_relays {
-            return match to {
-                Some(to) => self.inner.publish_to(topic, to, len, fill),
-                None => self.inner.publish(topic, len, fill),
-            };
+            return self.inner.publish_for(topic, to, len, fill);
         }
         let mut bytes = vec![0u8; len];
         fill(&mut bytes)?;
@@ -187,10 +184,7 @@ impl<T: Transport> Faulty<T> {
             b.copy_from_slice(&bytes);
             Ok(())
         };
-        match to {
-            Some(to) => self.inner.publish_to(topic, to, bytes.len(), &mut copy),
-            None => self.inner.publish(topic, bytes.len(), &mut copy),
-        }
+        self.inner.publish_for(topic, to, bytes.len(), &mut copy)
     }
 }
 

@@ -347,10 +347,7 @@ impl Traced<'_> {
             id = key(topic, buf);
             Ok(())
         };
-        let r = match to {
-            Some(to) => self.0.publish_to(topic, to, len, &mut fill_and_read),
-            None => self.0.publish(topic, len, &mut fill_and_read),
-        };
+        let r = self.0.publish_for(topic, to, len, &mut fill_and_read);
         match (&r, id) {
             (Ok(()), Some(k)) => message("E", "publish", &k),
             _ => end(),

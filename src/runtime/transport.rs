@@ -146,6 +146,20 @@ pub trait Transport {
         self.publish(topic, len, fill)
     }
 
+    /// [`Transport::publish_to`] when `to` is given, [`Transport::publish`] when `None`.
+    fn publish_for(
+        &mut self,
+        topic: Topic,
+        to: Option<&[Addressee]>,
+        len: usize,
+        fill: &mut Fill<'_>,
+    ) -> Result<(), TransportError> {
+        match to {
+            Some(to) => self.publish_to(topic, to, len, fill),
+            None => self.publish(topic, len, fill),
+        }
+    }
+
     /// Wait up to `timeout` for messages on the endpoint's topics and hand each to `on`
     /// (borrowed, valid only during the call) with where it came from. Returns the number
     /// delivered.

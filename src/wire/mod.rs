@@ -167,6 +167,11 @@ impl BlockKind {
         Self::ANTICIPATED_PIECES.contains(&self)
     }
 
+    /// Whether this kind carries a piece of a realized message.
+    pub fn is_realized_piece(self) -> bool {
+        Self::REALIZED_PIECES.contains(&self)
+    }
+
     /// Whether indices may repeat (nondecreasing instead of strictly increasing).
     pub fn allows_repeats(self) -> bool {
         matches!(self, Self::PlannedReadings | Self::Request)

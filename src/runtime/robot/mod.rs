@@ -72,10 +72,7 @@ pub(super) fn publish_block(
         .map(|_| ())
         .map_err(|e| TransportError::Encode(Box::new(e)))
     };
-    match to {
-        Some(to) => t.publish_to(Topic::Blocks, to, len, &mut fill)?,
-        None => t.publish(Topic::Blocks, len, &mut fill)?,
-    }
+    t.publish_for(Topic::Blocks, to, len, &mut fill)?;
     counters.sent += 1;
     Ok(())
 }

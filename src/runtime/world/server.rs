@@ -192,10 +192,7 @@ impl<T: Testbed> Server<'_, T> {
                             b.copy_from_slice(bytes);
                             Ok(())
                         };
-                        match &to {
-                            Some(to) => t.publish_to(Topic::Blocks, to, bytes.len(), &mut fill)?,
-                            None => t.publish(Topic::Blocks, bytes.len(), &mut fill)?,
-                        }
+                        t.publish_for(Topic::Blocks, to.as_ref().map(|a| a.as_slice()), bytes.len(), &mut fill)?;
                         self.res.archive_answers += 1;
                     }
                 }

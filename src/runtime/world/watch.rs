@@ -162,7 +162,7 @@ impl<T: Testbed> Watch<T> {
             }
         };
         // A teammate republishes only realized pieces in another's name (repair).
-        if !original && !matches!(m.kind, BlockKind::Realized | BlockKind::ResourceRealized) {
+        if !original && !m.kind.is_realized_piece() {
             return self.reject("ForgedRelay");
         }
         if m.round > self.current_round.saturating_add(FUTURE_ROUNDS) {
@@ -238,14 +238,13 @@ impl<T: Testbed> Watch<T> {
         Some(self.control.remove(k))
     }
 
-    /// Whether the realized message (both pieces) of (sender, round) has been seen.
     /// The manifest of `round`: the robots whose realized message the world has seen,
     /// and the digests of its pieces.
     pub fn manifest(&self, round: u32) -> Manifest {
         let mut digests = Vec::new();
         let seen = (0..self.team)
             .map(|i| {
-                let pieces = [BlockKind::Realized, BlockKind::ResourceRealized]
+                let pieces = BlockKind::REALIZED_PIECES
                     .map(|k| self.archive.get(&(round, i, k.code())).map(|b| block_digest(b)));
                 match pieces {
                     [Some(a), Some(b)] => {
@@ -263,8 +262,9 @@ impl<T: Testbed> Watch<T> {
         }
     }
 
+    /// Whether the realized message (both pieces) of (sender, round) has been seen.
     pub fn has_realized(&self, sender: u16, round: u32) -> bool {
-        [BlockKind::Realized, BlockKind::ResourceRealized]
+        BlockKind::REALIZED_PIECES
             .iter()
             .all(|k| self.archive.contains_key(&(round, sender, k.code())))
     }
