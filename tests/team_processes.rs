@@ -738,12 +738,19 @@ fn a_stopped_robot_fails_a_strict_run_after_the_timeout_of_its_phase() {
     assert!(!status.success(), "a strict run with a stopped robot succeeded: {err}");
     // The world gives up on the actions (robot 1's, or its teammates' too, when they
     // were waiting for robot 1's anticipated message), or the world or a robot on
-    // robot 1's realized message or end-of-episode report, whichever comes first.
+    // robot 1's realized message, end-of-episode report or repair, whichever comes
+    // first. The commit phase (60 s) must never be the one named: the bound below
+    // would catch it, and so does this.
+    let named = ["act", "fusion", "round", "repair"]
+        .iter()
+        .any(|p| err.contains(&format!("(the {p} timeout)")) || err.contains(&format!("({p} phase)")));
     assert!(
-        ["(the act timeout)", "(the fusion timeout)", "(fusion phase)"]
-            .iter()
-            .any(|t| err.contains(t)),
-        "the failure does not name the act or the fusion timeout: {err}"
+        named,
+        "the failure does not name the act, fusion, round or repair timeout: {err}"
+    );
+    assert!(
+        !err.contains("(commit phase)") && !err.contains("(the commit timeout)"),
+        "{err}"
     );
     assert!(took < Duration::from_secs(20), "{took:?}: {err}");
     let deadline = Instant::now() + Duration::from_secs(10);
