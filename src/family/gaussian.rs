@@ -304,6 +304,18 @@ impl Gaussian {
         if pairs_estimate >= dim {
             let mut dense = vec![0.0; dim];
             for (phi, y) in data {
+                if phi.iter().all(|v| *v != 0.0) {
+                    // Every feature non-zero: row i of the triangle is one contiguous
+                    // run, the same operations as below in the same order.
+                    for (i, &pi) in phi.iter().enumerate() {
+                        dense[i] += pi * y * w;
+                        let base = m + self.tri_index(i, i);
+                        for (d, &pj) in dense[base..base + m - i].iter_mut().zip(&phi[i..]) {
+                            *d += pi * pj * w;
+                        }
+                    }
+                    continue;
+                }
                 nz.clear();
                 nz.extend(phi.iter().copied().enumerate().filter(|p| p.1 != 0.0));
                 for (a, &(i, pi)) in nz.iter().enumerate() {
@@ -465,15 +477,14 @@ impl GaussianPosterior {
         let m = self.features();
         let batched = |p: &&&GaussianPlan| !p.is_empty() && p.len() <= m;
         let total: usize = plans.iter().filter(batched).map(|p| p.len()).sum();
-        let mut cols = DMatrix::zeros(m, total);
-        let mut c = 0;
+        let mut data = Vec::with_capacity(m * total);
         for p in plans.iter().filter(batched) {
             for phi in &p.features {
                 assert_eq!(phi.len(), m, "feature vectors must have length m = {m}");
-                cols.column_mut(c).copy_from_slice(phi);
-                c += 1;
+                data.extend_from_slice(phi);
             }
         }
+        let mut cols = DMatrix::from_vec(m, total, data);
         kernels::forward_substitute(&self.rows, m, cols.as_mut_slice());
         let mut c = 0;
         plans
@@ -635,9 +646,17 @@ fn det_gain(mut inner: DMatrix<f64>) -> f64 {
     }
 }
 
-/// The rows of the lower-triangular factor, `rows[j·m + i] = L_ij` (row-major).
+/// The rows of the lower-triangular factor, `rows[i·m + j] = L_ij` (row-major; the
+/// entries above the diagonal are whatever the factorization left there).
 fn factor_rows(chol: &Cholesky<f64, Dyn>) -> Vec<f64> {
-    chol.l_dirty().transpose().as_slice().to_vec()
+    let l = chol.l_dirty();
+    let m = l.nrows();
+    let cols = l.as_slice();
+    let mut rows = Vec::with_capacity(m * m);
+    for i in 0..m {
+        rows.extend(cols[i..].iter().step_by(m));
+    }
+    rows
 }
 
 impl ConjugateFamily for Gaussian {

@@ -162,7 +162,17 @@ impl SparseVec {
 
     /// The nonzero entries of a dense vector.
     pub fn from_dense(dense: &[f64]) -> Self {
-        let mut s = Self::default();
+        let nz = dense.iter().filter(|v| **v != 0.0).count();
+        if nz == dense.len() {
+            return Self {
+                idx: (0..dense.len() as u32).collect(),
+                val: dense.to_vec(),
+            };
+        }
+        let mut s = Self {
+            idx: Vec::with_capacity(nz),
+            val: Vec::with_capacity(nz),
+        };
         for (i, &v) in dense.iter().enumerate() {
             if v != 0.0 {
                 s.idx.push(i as u32);

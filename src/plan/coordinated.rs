@@ -1,6 +1,8 @@
 //! The epistemic channel of each family: what a committed robot sends and how a
 //! receiver turns it into its conditional gain (Definition 4, Theorem 1, Sec. 6).
 
+use std::borrow::Cow;
+
 use super::EpistemicMode;
 use crate::family::{ConjugateFamily, Dirichlet, Finite, Gaussian, SparseVec};
 
@@ -30,11 +32,12 @@ pub trait Coordinated: ConjugateFamily {
         eta_tilde
     }
 
-    /// The anticipated increment a receiver rebuilds from a message.
-    fn anticipated_increment(&self, eta_g: &[f64], msg: &Epistemic<Self::Plan>) -> SparseVec {
+    /// The anticipated increment a receiver rebuilds from a message (a mean increment is
+    /// the message itself, borrowed).
+    fn anticipated_increment<'m>(&self, eta_g: &[f64], msg: &'m Epistemic<Self::Plan>) -> Cow<'m, SparseVec> {
         match msg {
-            Epistemic::Mean(s) => s.clone(),
-            Epistemic::Plan(p) => self.mean_increment(eta_g, p),
+            Epistemic::Mean(s) => Cow::Borrowed(s),
+            Epistemic::Plan(p) => Cow::Owned(self.mean_increment(eta_g, p)),
         }
     }
 

@@ -1,6 +1,8 @@
 //! Naive planning, sequential commitment (Algorithm 1 step 1) and centralized joint
 //! enumeration, generic over the family.
 
+use std::borrow::Cow;
+
 use super::{AnticipatedMessage, Candidate, Coordinated, Epistemic, EpistemicMode, PlanConfig, Rollouts};
 
 /// Scores the task value of an assignment of one candidate per robot (e.g. additive, or
@@ -62,9 +64,10 @@ pub fn commit<F: Coordinated, R: Rollouts<F::Plan> + ?Sized>(
     } else {
         received.iter().filter_map(|m| m.epistemic.as_ref()).collect()
     };
-    let mut eta_tilde = eta_g.to_vec();
+    // Without anticipated messages the belief planned under is the shared one, uncopied.
+    let mut eta_tilde = Cow::Borrowed(eta_g);
     for msg in &epistemic {
-        family.anticipated_increment(eta_g, msg).add_to(&mut eta_tilde, 1.0);
+        family.anticipated_increment(eta_g, msg).add_to(eta_tilde.to_mut(), 1.0);
     }
     let mut rho_tilde = resources.to_vec();
     if cfg.pragmatic {
@@ -141,9 +144,20 @@ pub fn sequential_commitment<F: Coordinated>(
     let mut messages: Vec<AnticipatedMessage<F::Plan>> = Vec::with_capacity(order.len());
     let mut commitments = Vec::with_capacity(order.len());
     for &robot in order {
-        let c = commit(family, eta_g, resources, robot, round, models[robot], &messages, cfg);
-        messages.push(c.message.clone());
+        let mut c = commit(family, eta_g, resources, robot, round, models[robot], &messages, cfg);
+        // The message moves to the list later robots condition on, and back at the end
+        // (a Gaussian mean increment is ~130 kB: no copy).
+        let placeholder = AnticipatedMessage {
+            sender: c.message.sender,
+            round,
+            epistemic: None,
+            resource: None,
+        };
+        messages.push(std::mem::replace(&mut c.message, placeholder));
         commitments.push(c);
+    }
+    for (c, m) in commitments.iter_mut().zip(messages) {
+        c.message = m;
     }
     RoundPlan { commitments }
 }
