@@ -14,6 +14,9 @@
 /// Entries kept in registers at once (rows of a column, or columns of a row).
 const PANEL: usize = 8;
 
+/// Rows of the factor a forward substitution advances together.
+const BLOCK: usize = 4;
+
 /// An instruction set a kernel is compiled for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Isa {
@@ -81,7 +84,7 @@ pub(super) fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
 }
 
 /// `X ← L⁻¹X` for the `m × N` matrix `x` (column-major) and the lower-triangular `L`
-/// given by its rows (`rows[j·m + i] = L_ij`, `i ≤ j`; the rest is not read).
+/// given by its rows (`rows[j·m + i] = L_ji`, `i ≤ j`; the rest is not read).
 pub(super) fn forward_substitute(rows: &[f64], m: usize, x: &mut [f64]) {
     forward_substitute_with(Isa::best(), rows, m, x)
 }
@@ -172,6 +175,28 @@ fn cholesky_generic(a: &mut [f64], n: usize) -> bool {
         let (done, rest) = a.split_at_mut(j * n);
         let col_j = &mut rest[..n];
         let mut i = j;
+        // BLOCK panels at once: independent chains of additions sharing each `L_jk`.
+        while n - i >= BLOCK * PANEL {
+            let mut acc = [[0.0; PANEL]; BLOCK];
+            for (b, a) in acc.iter_mut().enumerate() {
+                a.copy_from_slice(&col_j[i + b * PANEL..i + (b + 1) * PANEL]);
+            }
+            let [mut a0, mut a1, mut a2, mut a3] = acc;
+            for col_k in done.chunks_exact(n) {
+                let f = -col_k[j];
+                let seg: &[f64; BLOCK * PANEL] = col_k[i..i + BLOCK * PANEL].try_into().expect("full panels");
+                for p in 0..PANEL {
+                    a0[p] += f * seg[p];
+                    a1[p] += f * seg[PANEL + p];
+                    a2[p] += f * seg[2 * PANEL + p];
+                    a3[p] += f * seg[3 * PANEL + p];
+                }
+            }
+            for (b, a) in [a0, a1, a2, a3].iter().enumerate() {
+                col_j[i + b * PANEL..i + (b + 1) * PANEL].copy_from_slice(a);
+            }
+            i += BLOCK * PANEL;
+        }
         while i < n {
             let w = (n - i).min(PANEL);
             let mut acc = [0.0; PANEL];
@@ -220,25 +245,67 @@ fn forward_substitute_generic(rows: &[f64], m: usize, x: &mut [f64]) {
     let mut xt = vec![0.0; m * PANEL];
     for panel in x.chunks_mut(m * PANEL) {
         let width = panel.len() / m;
-        xt.iter_mut().for_each(|v| *v = 0.0);
+        if width < PANEL {
+            // A full panel overwrites every entry below; a short one leaves padding.
+            xt.iter_mut().for_each(|v| *v = 0.0);
+        }
         for (p, col) in panel.chunks_exact(m).enumerate() {
             for (i, v) in col.iter().enumerate() {
                 xt[i * PANEL + p] = *v;
             }
         }
-        for (j, row) in rows.chunks_exact(m).enumerate() {
-            let (done, rest) = xt.split_at_mut(j * PANEL);
-            let target: &mut [f64; PANEL] = (&mut rest[..PANEL]).try_into().expect("a full panel");
-            let mut acc = *target;
-            for (xi, &lji) in done.chunks_exact(PANEL).zip(&row[..j]) {
-                for p in 0..PANEL {
-                    acc[p] -= xi[p] * lji;
+        // Rows j0..j0+r (r ≤ BLOCK) at once: their sums over the solved entries
+        // x_0..x_{j0−1} share each load of x_i and run as r independent chains (one
+        // row's chain of dependent subtractions alone is latency-bound); then each row
+        // in turn takes x_{j0}..x_{j−1}, as they are solved, and divides. Row j still
+        // subtracts x_0 L_j0, x_1 L_j1, … in that order.
+        let mut j0 = 0;
+        while j0 < m {
+            let r = (m - j0).min(BLOCK);
+            let (done, rest) = xt.split_at_mut(j0 * PANEL);
+            let mut acc = [[0.0; PANEL]; BLOCK];
+            for (k, a) in acc.iter_mut().enumerate().take(r) {
+                a.copy_from_slice(&rest[k * PANEL..(k + 1) * PANEL]);
+            }
+            if r == BLOCK {
+                let row = |k: usize| &rows[(j0 + k) * m..(j0 + k) * m + j0];
+                let [mut a0, mut a1, mut a2, mut a3] = acc;
+                let ls = row(0).iter().zip(row(1)).zip(row(2).iter().zip(row(3)));
+                for (xi, ((&l0, &l1), (&l2, &l3))) in done.chunks_exact(PANEL).zip(ls) {
+                    let xi: &[f64; PANEL] = xi.try_into().expect("a full panel");
+                    for p in 0..PANEL {
+                        a0[p] -= xi[p] * l0;
+                        a1[p] -= xi[p] * l1;
+                        a2[p] -= xi[p] * l2;
+                        a3[p] -= xi[p] * l3;
+                    }
+                }
+                acc = [a0, a1, a2, a3];
+            } else {
+                for (k, a) in acc.iter_mut().enumerate().take(r) {
+                    let row = &rows[(j0 + k) * m..(j0 + k) * m + j0];
+                    for (xi, &lji) in done.chunks_exact(PANEL).zip(row) {
+                        for p in 0..PANEL {
+                            a[p] -= xi[p] * lji;
+                        }
+                    }
                 }
             }
-            let d = row[j];
-            for p in 0..PANEL {
-                target[p] = acc[p] / d;
+            for k in 0..r {
+                let row = &rows[(j0 + k) * m..(j0 + k + 1) * m];
+                let mut a = acc[k];
+                for (i, xi) in rest[..k * PANEL].chunks_exact(PANEL).enumerate() {
+                    let lji = row[j0 + i];
+                    for p in 0..PANEL {
+                        a[p] -= xi[p] * lji;
+                    }
+                }
+                let d = row[j0 + k];
+                for p in 0..PANEL {
+                    rest[k * PANEL + p] = a[p] / d;
+                }
             }
+            j0 += r;
         }
         for (p, col) in panel.chunks_exact_mut(m).enumerate().take(width) {
             for (i, v) in col.iter_mut().enumerate() {
@@ -277,7 +344,7 @@ mod tests {
         /// Both compiled paths give nalgebra's factor bit for bit (upper triangle too).
         #[test]
         fn cholesky_is_nalgebras_bit_for_bit(
-            n in 1usize..40,
+            n in 1usize..72,
             seed in proptest::collection::vec(-3.0f64..3.0, 5..30),
             ridge in 1e-6f64..10.0,
         ) {
