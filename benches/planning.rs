@@ -119,17 +119,10 @@ fn foraging(c: &mut Criterion) {
     foraging_variant::<ForagingDirichlet, _>(c, "dirichlet", |m, e, r| m.dirichlet_candidates(0, e, r));
 }
 
-/// RBF features on a 12×12 grid of centers, lengthscale 0.12.
+/// RBF features on a 12×12 grid of centers, lengthscale 0.12: the monitoring testbed's
+/// feature function (the separable product of the two axes' factors).
 fn rbf(x: (f64, f64)) -> Vec<f64> {
-    let mut phi = Vec::with_capacity(144);
-    for i in 0..12 {
-        for j in 0..12 {
-            let c = ((i as f64 + 0.5) / 12.0, (j as f64 + 0.5) / 12.0);
-            let d2 = (x.0 - c.0).powi(2) + (x.1 - c.1).powi(2);
-            phi.push((-d2 / (2.0 * 0.12f64.powi(2))).exp());
-        }
-    }
-    phi
+    fedaif::testbed::monitoring::dense_features(12, 0.12, [x.0, x.1])
 }
 
 struct Waypoints {

@@ -14,6 +14,8 @@
 //! Rules the paper leaves open, fixed here:
 //! - **Features**: `φ_k(x) = exp(−‖x − c_k‖² / (2ℓ²))`, m = 144 centres `c_k` on the
 //!   12×12 grid `((i + ½)/12, (j + ½)/12)`, feature `k = 12 j + i`; ℓ = 0.12 (synthetic).
+//!   Computed as the product `exp(−dx²/2ℓ²) · exp(−dy²/2ℓ²)` of the two axes' factors:
+//!   24 exponentials a point instead of 144, within a few ulp of the direct form (tested).
 //! - **Synthetic prior and truth**: `w ~ N(0, λ₀⁻¹ I)` with λ₀ chosen so that the prior
 //!   variance of `f`, averaged over the 40×40 test grid, is 1
 //!   (`λ₀ = mean_x ‖φ(x)‖²`, 5.70 for the dense features): a field of unit
@@ -298,17 +300,21 @@ impl MonitoringConfig {
     }
 }
 
-/// `φ_k(x) = exp(−‖x − c_k‖²/(2ℓ²))` over the `side × side` centres.
+/// `φ_k(x) = exp(−‖x − c_k‖²/(2ℓ²))` over the `side × side` centres, as the product of
+/// the factors of the two axes (`2 · side` exponentials instead of `side²`).
 pub fn dense_features(side: usize, lengthscale: f64, x: [f64; 2]) -> Vec<f64> {
     let s = side as f64;
     let inv = 1.0 / (2.0 * lengthscale * lengthscale);
-    let mut out = Vec::with_capacity(side * side);
-    for j in 0..side {
-        let dy = x[1] - (j as f64 + 0.5) / s;
-        for i in 0..side {
-            let dx = x[0] - (i as f64 + 0.5) / s;
-            out.push((-(dx * dx + dy * dy) * inv).exp());
+    let along = |c: f64| {
+        move |i: usize| {
+            let d = c - (i as f64 + 0.5) / s;
+            (-(d * d) * inv).exp()
         }
+    };
+    let ex: Vec<f64> = (0..side).map(along(x[0])).collect();
+    let mut out = Vec::with_capacity(side * side);
+    for ey in (0..side).map(along(x[1])) {
+        out.extend(ex.iter().map(|e| ey * e));
     }
     out
 }
@@ -386,6 +392,35 @@ mod tests {
         bad = c;
         bad.motes.push([0.0, 0.0, 0.0]);
         assert!(bad.validate().is_err());
+    }
+
+    proptest::proptest! {
+        /// The separable product is the RBF `exp(−‖x − c‖²/2ℓ²)` to a few ulp, in
+        /// feature order `k = side · j + i`, at any point in and around the square.
+        #[test]
+        fn features_are_the_rbf_to_a_few_ulp(
+            x in -0.2f64..1.2, y in -0.2f64..1.2, side in 1usize..16, l in 0.03f64..0.5,
+        ) {
+            let phi = dense_features(side, l, [x, y]);
+            proptest::prop_assert_eq!(phi.len(), side * side);
+            let s = side as f64;
+            for j in 0..side {
+                for i in 0..side {
+                    let (cx, cy) = ((i as f64 + 0.5) / s, (j as f64 + 0.5) / s);
+                    let d2 = (x - cx).powi(2) + (y - cy).powi(2);
+                    let a = -d2 / (2.0 * l * l);
+                    let want = a.exp();
+                    let got = phi[side * j + i];
+                    // Each form rounds its exponent's argument (relative error about
+                    // |a|·ε in the result) and the product rounds once more.
+                    let tol = (8.0 + 4.0 * a.abs()) * f64::EPSILON * want + 1e-300;
+                    proptest::prop_assert!(
+                        (got - want).abs() <= tol,
+                        "feature ({}, {}): {} against {}", i, j, got, want
+                    );
+                }
+            }
+        }
     }
 
     #[test]
