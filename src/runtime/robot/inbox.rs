@@ -55,6 +55,8 @@ pub(super) struct Inbox<T: Testbed> {
     pub realized: BTreeMap<(u32, u16), Pending>,
     /// Requests received: the (sender, round) pairs a teammate lacks.
     pub requests: Vec<Vec<(u16, u32)>>,
+    /// Requests for this robot's own anticipated message: (requester, round).
+    pub own_anticipated_requests: Vec<(u16, u32)>,
     pub counters: RobotCounters,
     /// Every block publisher the world's rosters named, per stream (index 0 the world's,
     /// 1 + i robot i's): a block is taken only from one of them.
@@ -83,6 +85,7 @@ impl<T: Testbed> Inbox<T> {
             skipped: std::collections::BTreeSet::new(),
             realized: BTreeMap::new(),
             requests: Vec::new(),
+            own_anticipated_requests: Vec::new(),
             counters: RobotCounters::default(),
             admitted: vec![Vec::new(); usize::from(team) + 1],
             unverified: VecDeque::new(),
@@ -254,7 +257,8 @@ impl<T: Testbed> Inbox<T> {
         let key = (meta.round, meta.sender);
         match meta.kind {
             BlockKind::Request => {
-                // Requests for anticipated messages (index team + s) are for the world.
+                // Index team + s asks for robot s's anticipated message: the world and
+                // robot s itself answer it; index s < team for a realized message.
                 let team = u32::from(self.team);
                 let wanted = view
                     .iter()
@@ -262,6 +266,10 @@ impl<T: Testbed> Inbox<T> {
                     .map(|(s, r)| (s as u16, r as u32))
                     .collect();
                 self.requests.push(wanted);
+                let own = team + u32::from(self.id);
+                for (_, r) in view.iter().filter(|(s, _)| *s == own) {
+                    self.own_anticipated_requests.push((meta.sender, r as u32));
+                }
             }
             BlockKind::Anticipated
             | BlockKind::PlannedReadings
@@ -406,5 +414,57 @@ mod tests {
         assert_eq!(inbox.counters.forged_relays, 3);
         assert!(!inbox.anticipated.contains_key(&(0, 1)));
         assert_eq!(inbox.counters.forged, 0);
+    }
+
+    /// A request names what its sender lacks: index s < n a realized message of robot s
+    /// (every holder answers), index n + s robot s's anticipated message (the world
+    /// answers, and robot s itself, which queues the requester and the round).
+    #[test]
+    fn a_request_for_this_robots_anticipated_message_is_queued_for_it() {
+        let admitted = |id: u16| {
+            let mut inbox = Inbox::<RockSample>::new(&RsConfig::new(7, 8, 3), id, 3);
+            inbox.joined = true;
+            let roster = Message::<RockSample>::new(
+                id,
+                3,
+                0,
+                Body::Roster(Roster {
+                    ids: vec![Some(9), Some(10), Some(11), Some(12)],
+                }),
+            );
+            inbox.take(Topic::Control, Origin::Unchecked, &roster.to_bytes());
+            inbox
+        };
+        let mut inbox = admitted(1);
+        let meta = wire::BlockMeta {
+            family: crate::family::FamilyKind::Finite,
+            kind: BlockKind::Request,
+            encoding: wire::Encoding::F64,
+            sender: 2,
+            round: 0,
+            dim: 6,
+        };
+        // Robot 2 lacks robot 0's realized message of round 0 and the anticipated
+        // messages of robots 0 (index 3) and 1 (index 4, this robot's) of round 0.
+        let v = SparseVec::from_parts(vec![0, 3, 4], vec![0.0, 0.0, 0.0]).expect("a sparse vector");
+        inbox.take(
+            Topic::Blocks,
+            Origin::Robot(2, 12),
+            &wire::encode(&meta, &v).expect("a block"),
+        );
+        assert_eq!(inbox.requests, vec![vec![(0, 0)]]);
+        assert_eq!(inbox.own_anticipated_requests, vec![(2, 0)]);
+        // Robot 1 asks for robot 0's anticipated message: robot 2 is not asked.
+        let mut other = admitted(2);
+        let v = SparseVec::from_parts(vec![3], vec![0.0]).expect("a sparse vector");
+        let mut meta = meta;
+        meta.sender = 1;
+        other.take(
+            Topic::Blocks,
+            Origin::Robot(1, 11),
+            &wire::encode(&meta, &v).expect("a block"),
+        );
+        assert!(other.own_anticipated_requests.is_empty());
+        assert_eq!(other.requests, vec![Vec::<(u16, u32)>::new()]);
     }
 }

@@ -103,6 +103,19 @@ pub(super) struct Robot<'s, T: Testbed> {
     gaps: Gaps,
     /// Blocks this robot changed when it republished them (fault injection), as last said.
     lies_told: u64,
+    /// This robot's latest anticipated message as published, for teammates that ask.
+    own_anticipated: Option<OwnAnticipated>,
+}
+
+/// The pieces of a robot's anticipated message of one round, as it published them.
+pub(super) struct OwnAnticipated {
+    pub round: u32,
+    /// The epistemic piece: its block kind and entries.
+    pub kind: crate::wire::BlockKind,
+    pub idx: Vec<u16>,
+    pub val: Vec<f64>,
+    /// The resource piece.
+    pub resource: SparseVec,
 }
 
 /// Copies of each anticipated piece a tolerant robot publishes.
@@ -316,6 +329,7 @@ pub fn run_robot<T: Testbed>(
         last_request: None,
         gaps: Gaps::default(),
         lies_told: 0,
+        own_anticipated: None,
     };
     // A tolerant robot that loses touch with the world (a phase times out, e.g. because
     // the world presumed it dead) says Hello again and is admitted like a restarted one.

@@ -195,9 +195,11 @@ impl<T: Testbed> Robot<'_, T> {
             if start.elapsed() >= patience {
                 return Ok(false);
             }
+            // The world holds every piece it saw; robot s holds its own message even
+            // when no copy reached the world.
             self.request(
                 t,
-                Some(&[Addressee::World]),
+                Some(&[Addressee::World, Addressee::Robot(usize::from(s))]),
                 round,
                 &[self.spec.team() + s],
                 &[f64::from(round)],
@@ -255,10 +257,23 @@ impl<T: Testbed> Robot<'_, T> {
         let empty = SparseVec::new();
         let res = msg.resource.as_ref().unwrap_or(&empty);
         done.t_send_ns = monotonic_ns();
-        let meta = self.meta(BlockKind::ResourceChange, id, round);
+        let res_meta = self.meta(BlockKind::ResourceChange, id, round);
         for _ in 0..copies {
-            publish_block(t, Some(&next), &meta, Entries::Sparse(res), &mut self.inbox.counters)?;
+            publish_block(
+                t,
+                Some(&next),
+                &res_meta,
+                Entries::Sparse(res),
+                &mut self.inbox.counters,
+            )?;
         }
+        self.own_anticipated = Some(super::OwnAnticipated {
+            round,
+            kind,
+            idx,
+            val,
+            resource: res.clone(),
+        });
         Ok(())
     }
 

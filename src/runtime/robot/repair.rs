@@ -135,6 +135,9 @@ impl<T: Testbed> Robot<'_, T> {
                 self.answer(t, sender, round)?;
             }
         }
+        for (requester, round) in std::mem::take(&mut self.inbox.own_anticipated_requests) {
+            self.answer_anticipated(t, requester, round)?;
+        }
         if self.last_request.is_none_or(|at| at.elapsed() >= REQUEST_RETRY) {
             let missing = self.missing(REQUEST_MAX, true);
             if !missing.is_empty() {
@@ -184,6 +187,42 @@ impl<T: Testbed> Robot<'_, T> {
             self.inbox.counters.retransmitted += 1;
         }
         Ok(())
+    }
+
+    /// Publish again, to `requester` alone, this robot's anticipated message of `round`
+    /// (if it is the latest it published): the requester planned without it otherwise.
+    fn answer_anticipated(&mut self, t: &mut dyn Transport, requester: u16, round: u32) -> Result<(), RuntimeError> {
+        let Some(own) = self.own_anticipated.take() else {
+            return Ok(());
+        };
+        let result = if own.round == round && usize::from(requester) != self.id {
+            let _span = trace::span("repair", Some(round));
+            let to = [Addressee::Robot(usize::from(requester))];
+            let id = self.id as u16;
+            let meta = self.meta(own.kind, id, round);
+            publish_block(
+                t,
+                Some(&to),
+                &meta,
+                Entries::Pairs(&own.idx, &own.val),
+                &mut self.inbox.counters,
+            )
+            .and_then(|()| {
+                let meta = self.meta(BlockKind::ResourceChange, id, round);
+                publish_block(
+                    t,
+                    Some(&to),
+                    &meta,
+                    Entries::Sparse(&own.resource),
+                    &mut self.inbox.counters,
+                )
+            })
+            .map(|()| self.inbox.counters.retransmitted += 2)
+        } else {
+            Ok(())
+        };
+        self.own_anticipated = Some(own);
+        result
     }
 
     pub(super) fn pump(&mut self, t: &mut dyn Transport, timeout: Duration) -> Result<(), RuntimeError> {
