@@ -1340,8 +1340,10 @@ fn a_tap_stopped_for_30_s_does_not_hold_up_a_strict_team() {
         .unwrap();
     assert!(wait_with_deadline(&mut base, Duration::from_secs(60), "the baseline team").success());
     let per_episode = start.elapsed().as_secs_f64() / 200.0;
-    // Long enough to outlast the stop by about 15 s.
-    let episodes = ((45.0 / per_episode) as usize).clamp(400, 200_000);
+    // Long enough to outlast the stop by about 45 s at the baseline's speed, so that it
+    // still outlasts it when the team runs up to twice as fast as the short baseline
+    // did (a baseline slowed by other work on the machine once left the team only 33 s).
+    let episodes = ((75.0 / per_episode) as usize).clamp(400, 400_000);
     let run = format!("tapstop-{}", std::process::id());
     let started = Instant::now();
     let mut child = team(&run, &["--episodes", &episodes.to_string()])
