@@ -192,37 +192,21 @@ impl<T: Testbed> Robot<'_, T> {
     /// Publish again, to `requester` alone, this robot's anticipated message of `round`
     /// (if it is the latest it published): the requester planned without it otherwise.
     fn answer_anticipated(&mut self, t: &mut dyn Transport, requester: u16, round: u32) -> Result<(), RuntimeError> {
-        let Some(own) = self.own_anticipated.take() else {
-            return Ok(());
+        let kind = match &self.own_anticipated {
+            Some(own) if own.round == round && usize::from(requester) != self.id => own.kind,
+            _ => return Ok(()),
         };
-        let result = if own.round == round && usize::from(requester) != self.id {
-            let _span = trace::span("repair", Some(round));
-            let to = [Addressee::Robot(usize::from(requester))];
-            let id = self.id as u16;
-            let meta = self.meta(own.kind, id, round);
-            publish_block(
-                t,
-                Some(&to),
-                &meta,
-                Entries::Pairs(&own.idx, &own.val),
-                &mut self.inbox.counters,
-            )
-            .and_then(|()| {
-                let meta = self.meta(BlockKind::ResourceChange, id, round);
-                publish_block(
-                    t,
-                    Some(&to),
-                    &meta,
-                    Entries::Sparse(&own.resource),
-                    &mut self.inbox.counters,
-                )
-            })
-            .map(|()| self.inbox.counters.retransmitted += 2)
-        } else {
-            Ok(())
-        };
-        self.own_anticipated = Some(own);
-        result
+        let _span = trace::span("repair", Some(round));
+        let to = [Addressee::Robot(usize::from(requester))];
+        let id = self.id as u16;
+        let epistemic = self.meta(kind, id, round);
+        let resource = self.meta(BlockKind::ResourceChange, id, round);
+        let own = self.own_anticipated.as_ref().expect("matched above");
+        let counters = &mut self.inbox.counters;
+        publish_block(t, Some(&to), &epistemic, Entries::Pairs(&own.idx, &own.val), counters)?;
+        publish_block(t, Some(&to), &resource, Entries::Sparse(&own.resource), counters)?;
+        counters.retransmitted += 2;
+        Ok(())
     }
 
     pub(super) fn pump(&mut self, t: &mut dyn Transport, timeout: Duration) -> Result<(), RuntimeError> {
