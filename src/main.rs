@@ -57,6 +57,32 @@ enum Command {
         /// The report directory.
         dir: PathBuf,
     },
+    /// Make the TLS files of a team over Zenoh (needs a fedaif built with `--features
+    /// zenoh`): a certificate authority for the team, and one Zenoh configuration per
+    /// party (DIR/world.json5, DIR/robot<i>.json5), each holding that party's own key and
+    /// certificate: mutual authentication, and access control that lets each robot's
+    /// certificate put on its own streams only. Start the world with `--zenoh-config
+    /// DIR/world.json5` and robot i with `--zenoh-config DIR/robot<i>.json5`. The files
+    /// hold private keys (mode 0600); existing files are never overwritten.
+    ZenohTls(ZenohTlsArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct ZenohTlsArgs {
+    /// Where to write the files (created if missing; must not hold them already).
+    #[arg(long)]
+    dir: PathBuf,
+    /// The robots of the team (1 to 64).
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=64))]
+    robots: u16,
+    /// The world's address, HOST:PORT: the world listens on tls/HOST:PORT, the robots
+    /// connect there, and the world's certificate names HOST (an IP address or a DNS name
+    /// the robots use).
+    #[arg(long, default_value = "127.0.0.1:7447")]
+    world: String,
+    /// How long the certificates are valid, in days.
+    #[arg(long, default_value_t = 365, value_parser = clap::value_parser!(u32).range(1..=3650))]
+    days: u32,
 }
 
 #[derive(Subcommand, Debug)]
@@ -624,6 +650,7 @@ fn run() -> anyhow::Result<ExitCode> {
             let page = fedaif::report::write(&dir)?;
             println!("wrote {}", page.display());
         }
+        Command::ZenohTls(args) => zenoh_tls(&args)?,
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -637,6 +664,25 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
+}
+
+#[cfg(feature = "zenoh")]
+fn zenoh_tls(a: &ZenohTlsArgs) -> anyhow::Result<()> {
+    let files = fedaif::runtime::zenoh_tls::write_team(&a.dir, usize::from(a.robots), &a.world, a.days)?;
+    for f in &files {
+        println!("wrote {}", f.display());
+    }
+    println!(
+        "the world: fedaif world --transport zenoh --zenoh-config {} ...; robot i: fedaif robot --id i --transport zenoh --zenoh-config {} ... (copy each file to its host only: it holds that party's private key)",
+        files[0].display(),
+        a.dir.join("robot<i>.json5").display()
+    );
+    Ok(())
+}
+
+#[cfg(not(feature = "zenoh"))]
+fn zenoh_tls(_: &ZenohTlsArgs) -> anyhow::Result<()> {
+    bail!("this fedaif was built without the Zenoh transport; rebuild it with `cargo build --release --features zenoh`")
 }
 
 #[cfg(test)]

@@ -299,6 +299,38 @@ fn a_tolerant_team_closes_stuck_links_sooner_unless_the_file_says() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// On a TLS link fedaif sends keepalives every hundredth of the lease (Zenoh 1.10's TLS
+/// link can hold a message until its next write), unless the file sets them; TCP links
+/// keep Zenoh's default.
+#[test]
+fn tls_links_get_frequent_keepalives_unless_the_file_says() {
+    use fedaif::runtime::zenoh::TLS_KEEP_ALIVE;
+    let key = "transport/link/tx/keep_alive";
+    let default = json(&zenoh::Config::default(), key);
+    let tcp = ZenohOptions::loopback(Duration::from_secs(3));
+    for role in [Role::World, Role::Robot(0)] {
+        assert_eq!(json(&tcp.zenoh_config("r", role).unwrap(), key), default);
+        let tls = ZenohOptions {
+            endpoint: Some("tls/127.0.0.1:7447".into()),
+            ..tcp.clone()
+        };
+        assert_eq!(json(&tls.zenoh_config("r", role).unwrap(), key), TLS_KEEP_ALIVE);
+    }
+    let dir = scratch("keepalive");
+    let file = dir.join("z.json5");
+    std::fs::write(
+        &file,
+        "{ mode: 'client', connect: { endpoints: ['tls/127.0.0.1:7447'] }, transport: { link: { tx: { keep_alive: 7 } } } }",
+    )
+    .unwrap();
+    let o = ZenohOptions {
+        config: Some(file),
+        ..tcp
+    };
+    assert_eq!(json(&o.zenoh_config("r", Role::Robot(0)).unwrap(), key), 7);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn endpoints_without_host_and_port_are_refused() {
     let with = |e: &str| ZenohOptions {
@@ -411,4 +443,357 @@ fn the_latency_note_says_whether_the_clocks_compare() {
     };
     let note = remote.latency_note("r").expect("a note");
     assert!(note.contains("mean nothing") && note.contains("192.0.2.7"), "{note}");
+}
+
+/// `fedaif zenoh-tls` writes one private file per party and the authority's certificate,
+/// overwrites nothing, and refuses an address without a port, naming it.
+#[test]
+fn tls_files_are_private_and_never_overwritten() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = scratch("tlsfiles");
+    let tls = dir.join("tls");
+    let make = |world: &str| {
+        run_bounded(
+            Command::new(exe()).args([
+                "zenoh-tls",
+                "--dir",
+                tls.to_str().unwrap(),
+                "--robots",
+                "2",
+                "--world",
+                world,
+            ]),
+            Duration::from_secs(30),
+            "fedaif zenoh-tls",
+        )
+        .0
+    };
+    let out = make("127.0.0.1:7447");
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let files = fedaif::runtime::zenoh_tls::team_files(&tls, 2);
+    let names: Vec<_> = files.iter().map(|f| f.file_name().unwrap().to_str().unwrap()).collect();
+    assert_eq!(names, ["world.json5", "robot0.json5", "robot1.json5", "ca.pem"]);
+    for f in &files {
+        let mode = std::fs::metadata(f).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600, "{}", f.display());
+        assert!(text(&out.stdout).contains(&f.display().to_string()));
+    }
+    for f in &files[..3] {
+        zenoh::Config::from_file(f).unwrap_or_else(|e| panic!("Zenoh refuses {}: {e}", f.display()));
+    }
+    let before: Vec<Vec<u8>> = files.iter().map(|f| std::fs::read(f).unwrap()).collect();
+    let again = make("127.0.0.1:7447");
+    let err = text(&again.stderr);
+    assert!(
+        !again.status.success() && err.contains("world.json5") && err.contains("exists already"),
+        "{err}"
+    );
+    let after: Vec<Vec<u8>> = files.iter().map(|f| std::fs::read(f).unwrap()).collect();
+    assert_eq!(before, after, "a file was overwritten");
+    std::fs::remove_dir_all(&tls).unwrap();
+    let bad = make("127.0.0.1");
+    let err = text(&bad.stderr);
+    assert!(
+        !bad.status.success() && err.contains("\"127.0.0.1\"") && err.contains("HOST:PORT"),
+        "{err}"
+    );
+    assert!(!tls.join("world.json5").exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Write `value` as a Zenoh configuration file `dir/name`.
+fn config_file(dir: &Path, name: &str, value: &serde_json::Value) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, serde_json::to_string_pretty(value).unwrap()).unwrap();
+    path
+}
+
+/// A well-formed realized block of RockSample (RS(7,8): 8 coordinates) in robot
+/// `sender`'s name for `round`, with evidence no robot ever gathers.
+fn forged_block(sender: u16, round: u32) -> Vec<u8> {
+    use fedaif::family::{FamilyKind, SparseVec};
+    use fedaif::wire::{self, BlockKind, BlockMeta, Encoding};
+    let meta = BlockMeta {
+        family: FamilyKind::Finite,
+        kind: BlockKind::Realized,
+        encoding: Encoding::F64,
+        sender,
+        round,
+        dim: 8,
+    };
+    wire::encode(&meta, &SparseVec::from_parts(vec![0, 3], vec![1e6, 5e5]).unwrap()).unwrap()
+}
+
+/// The common name of the intruder's certificate.
+const INTRUDER: &str = "fedaif-intruder";
+
+/// A team over TLS with mutual authentication and access control (the configurations of
+/// `fedaif zenoh-tls`), on loopback: the world and each robot started by hand with a file
+/// of its own. A robot with a certificate of another authority, and one without TLS,
+/// cannot join (each fails within its startup timeout, saying so). A process with a
+/// certificate of the team's authority that is no robot's puts well-formed blocks in
+/// robot 1's name and garbage on robot 1's streams, and garbage on robot 0's control key,
+/// the whole run through: nothing reaches anyone (the world and every robot count
+/// nothing refused, the intruder hears nothing), and every robot that reports ends with
+/// the centralized posterior (1e-12). The team is tolerant, and a robot may drop out:
+/// Zenoh 1.10's TLS link can lose a message (its reads and writes share one TLS session
+/// unsoundly; see the README). The same intruder admitted by the world's rules as robot 1 is heard: its
+/// garbage reaches the world, which refuses it (so the first run's zeros mean something).
+#[test]
+fn a_team_over_tls_with_access_control() {
+    use fedaif::runtime::zenoh_tls::{Authority, WORLD_NAME, robot_config, robot_name, world_config};
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use zenoh::Wait;
+
+    let dir = scratch("tls");
+    let address = format!("127.0.0.1:{}", free_port());
+    let ca = Authority::new("the team's authority", 1).unwrap();
+    let world_own = ca.issue(WORLD_NAME, &["127.0.0.1".into()]).unwrap();
+    let world_file = config_file(
+        &dir,
+        "world.json5",
+        &world_config(ca.cert_pem(), &world_own, &address, 3).unwrap(),
+    );
+    let robot_files: Vec<PathBuf> = (0..3)
+        .map(|i| {
+            let own = ca.issue(&robot_name(i), &[]).unwrap();
+            config_file(
+                &dir,
+                &format!("robot{i}.json5"),
+                &robot_config(ca.cert_pem(), &own, &address).unwrap(),
+            )
+        })
+        .collect();
+    let intruder_own = ca.issue(INTRUDER, &[]).unwrap();
+    let intruder_config = robot_config(ca.cert_pem(), &intruder_own, &address).unwrap();
+    let secret = dir.join("run.secret");
+    fedaif::runtime::secret::RunSecret::create(&secret).unwrap();
+    // A tolerant team: Zenoh 1.10's TLS link can hold a message up (see the README), which
+    // a strict team cannot outlast.
+    let team = ["--robots", "3", "--seed", "3", "--trial", "5", "--transport", "zenoh"];
+    // A robot that lost the world gives up 5 s after trying again.
+    let tolerant = ["--tolerate-faults", "--phase-timeout", "3", "--startup-timeout", "5"];
+    let party = |role: &[&str], run: &str| {
+        let mut c = Command::new(exe());
+        c.args(role)
+            .args(["--run", run, "--secret", secret.to_str().unwrap()])
+            .args(team);
+        c
+    };
+
+    // Those who cannot join: another authority's certificate, and no TLS at all. The
+    // world waits for its robots meanwhile.
+    let run = format!("ztls-{}", std::process::id());
+    let mut world = party(&["world"], &run)
+        .args(["--zenoh-config", world_file.to_str().unwrap(), "--episodes", "1"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let rogue = Authority::new("another authority", 1).unwrap();
+    let rogue_own = rogue.issue(&robot_name(0), &[]).unwrap();
+    let rogue_file = config_file(
+        &dir,
+        "rogue.json5",
+        &robot_config(rogue.cert_pem(), &rogue_own, &address).unwrap(),
+    );
+    for (what, how) in [
+        (
+            "another authority's certificate",
+            ["--zenoh-config".to_string(), rogue_file.display().to_string()],
+        ),
+        ("no TLS", ["--zenoh-listen".to_string(), format!("tcp/{address}")]),
+    ] {
+        let mut c = party(&["robot", "--id", "0"], &run);
+        c.args(&how).args(["--startup-timeout", "2"]);
+        let (out, took) = run_bounded(&mut c, Duration::from_secs(20), "a robot that cannot join");
+        let err = text(&out.stderr);
+        assert!(!out.status.success(), "{what}: joined\n{err}");
+        assert!(err.contains("opening the Zenoh session"), "{what}: {err}");
+        assert!(took < Duration::from_secs(6), "{what}: took {took:?}");
+    }
+    let _ = world.kill();
+    let _ = world.wait();
+
+    // A team run with the intruder at work: the world's report, the messages the intruder
+    // put, and those it heard.
+    // `forge`: well-formed blocks in robot 1's name too (not only garbage).
+    let run_team = |run: &str, world_file: &Path, episodes: &str, forge: bool| -> (serde_json::Value, u64, u64) {
+        let json = dir.join(format!("{run}.json"));
+        let mut world = party(&["world"], run)
+            .args(tolerant)
+            .args(["--zenoh-config", world_file.to_str().unwrap()])
+            .args(["--episodes", episodes, "--json", json.to_str().unwrap()])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut robots: Vec<_> = robot_files
+            .iter()
+            .enumerate()
+            .map(|(i, file)| {
+                party(&["robot", "--id", &i.to_string()], run)
+                    .args(tolerant)
+                    .args(["--zenoh-config", file.to_str().unwrap(), "--episodes", episodes])
+                    .stdout(std::process::Stdio::null())
+                    .stderr(std::fs::File::create(dir.join(format!("{run}-r{i}.err"))).unwrap())
+                    .spawn()
+                    .unwrap()
+            })
+            .collect();
+        let mut config = zenoh::Config::from_json5(&intruder_config.to_string()).unwrap();
+        // The world may not listen yet: keep trying for 20 s.
+        config.insert_json5("connect/timeout_ms", "20000").unwrap();
+        config
+            .insert_json5("connect/retry", "{ period_init_ms: 50, period_max_ms: 200 }")
+            .unwrap();
+        let session = zenoh::open(config)
+            .wait()
+            .expect("the intruder's session (its certificate is the team's authority's)");
+        let heard = Arc::new(AtomicU64::new(0));
+        // Everything of the run, and the blocks (which a robot may read).
+        let _subs: Vec<_> = [format!("fedaif/{run}/**"), format!("fedaif/{run}/blocks/*")]
+            .into_iter()
+            .map(|key| {
+                let counter = heard.clone();
+                session
+                    .declare_subscriber(key)
+                    .allowed_origin(zenoh::sample::Locality::Remote)
+                    .callback(move |_| {
+                        counter.fetch_add(1, Ordering::Relaxed);
+                    })
+                    .wait()
+                    .unwrap()
+            })
+            .collect();
+        let deadline = Instant::now() + Duration::from_secs(90);
+        let mut puts = 0u64;
+        let mut round = 0u32;
+        let status = loop {
+            if let Some(s) = world.try_wait().unwrap() {
+                break Some(s);
+            }
+            if Instant::now() > deadline {
+                break None;
+            }
+            let forged = [
+                (format!("fedaif/{run}/blocks/robot1"), forged_block(1, round % 40)),
+                (format!("fedaif/{run}/blocks/world"), forged_block(1, round % 40)),
+            ];
+            let garbage = [
+                (format!("fedaif/{run}/blocks/robot1"), b"garbage".to_vec()),
+                (format!("fedaif/{run}/actions/1"), b"garbage".to_vec()),
+                (format!("fedaif/{run}/control/0"), b"garbage".to_vec()),
+            ];
+            for (key, bytes) in forged.into_iter().filter(|_| forge).chain(garbage) {
+                session.put(key, bytes).wait().unwrap();
+                puts += 1;
+            }
+            round += 1;
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        for (i, r) in robots.iter_mut().enumerate() {
+            if status.is_none() {
+                let _ = r.kill();
+            }
+            let err = dir.join(format!("{run}-r{i}.err"));
+            let what = format!("robot {i} over TLS (its stderr: {})", err.display());
+            let _ = common::wait_with_deadline(r, Duration::from_secs(40), &what);
+        }
+        if status.is_none() {
+            let _ = world.kill();
+        }
+        let out = world.wait_with_output().unwrap();
+        let status = status.unwrap_or_else(|| panic!("the world over TLS did not finish within 90 s"));
+        assert!(
+            status.success(),
+            "{status}\n{}\n{}",
+            text(&out.stdout),
+            text(&out.stderr)
+        );
+        let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        assert!(pids_with(&format!("--run {run}")).is_empty(), "processes left running");
+        drop(session);
+        (report, puts, heard.load(Ordering::Relaxed))
+    };
+
+    let (report, puts, heard) = run_team(&format!("{run}-a"), &world_file, "2", true);
+    // Every robot that reported holds the centralized posterior of what was published.
+    // (Zenoh 1.10's TLS link can lose a message, so a robot may have dropped out.)
+    let episodes = report["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len(), 2);
+    let mut reported = 0;
+    for ep in episodes {
+        assert!(
+            ep["max_deviation"].as_f64().unwrap() <= 1e-12,
+            "{}",
+            ep["max_deviation"]
+        );
+        assert_eq!(ep["ledger_mismatch"].as_array().unwrap().len(), 0);
+        reported += ep["reported"].as_array().unwrap().len();
+    }
+    assert!(reported > 0, "no robot reported a belief");
+    assert!(puts > 100, "the intruder put only {puts} messages");
+    assert_eq!(heard, 0, "the intruder heard the team");
+    assert_eq!(report["rejected_blocks"], 0, "{}", report["rejected_by_cause"]);
+    assert_eq!(report["rejected_control"], 0);
+    let res = &report["resilience"]["robots"];
+    for k in ["rejected", "forged", "forged_relays"] {
+        assert_eq!(res[k], 0, "robots counted {k}: {res}");
+    }
+
+    // The same intruder, admitted as robot 1 by the world's rules: heard, and its garbage
+    // refused. (Its well-formed blocks would now be robot 1's, as any process holding
+    // robot 1's key could send: the certificate is the identity.)
+    let mut lax: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&world_file).unwrap()).unwrap();
+    let subjects = lax["access_control"]["subjects"].as_array_mut().unwrap();
+    let robot1 = subjects.iter_mut().find(|s| s["id"] == "robot1").unwrap();
+    robot1["cert_common_names"]
+        .as_array_mut()
+        .unwrap()
+        .push(INTRUDER.into());
+    let lax_file = config_file(&dir, "lax-world.json5", &lax);
+    let (lax_report, _, lax_heard) = run_team(&format!("{run}-b"), &lax_file, "1", false);
+    let refused = lax_report["rejected_blocks"].as_u64().unwrap();
+    assert!(
+        refused > 0,
+        "the admitted intruder's blocks were not seen: {}",
+        lax_report["rejected_by_cause"]
+    );
+    assert!(lax_heard > 0, "the admitted intruder heard nothing");
+    println!(
+        "TLS with access control: {puts} intruding messages, none delivered, none heard; {reported} of 6 \
+         beliefs reported, each the centralized posterior ({} repair requests, {} robots presumed dead); \
+         the intruder admitted as robot 1: {refused} blocks refused by the world ({}), {lax_heard} \
+         messages heard",
+        res["requests"], report["resilience"]["crashes"], lax_report["rejected_by_cause"]
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A sample's stream is the last chunk of its key: `world`, `robot<i>` or `<i>` of a robot
+/// of the team; any other key is no party's.
+#[test]
+fn the_key_names_the_stream() {
+    use fedaif::runtime::Origin;
+    use fedaif::runtime::zenoh::{STREAM_ID, origin_of};
+    let no_one = Origin::Observer(usize::MAX, 0);
+    assert_eq!(origin_of(Topic::Blocks, "world", 3), Origin::World(STREAM_ID));
+    assert_eq!(origin_of(Topic::Blocks, "robot2", 3), Origin::Robot(2, STREAM_ID));
+    assert_eq!(origin_of(Topic::Actions, "0", 3), Origin::Robot(0, STREAM_ID));
+    assert_eq!(origin_of(Topic::Control, "1", 3), Origin::World(STREAM_ID));
+    for (topic, chunk) in [
+        (Topic::Blocks, "robot3"),
+        (Topic::Blocks, "robot02"),
+        (Topic::Blocks, "robot+1"),
+        (Topic::Blocks, "intruder"),
+        (Topic::Blocks, "2"),
+        (Topic::Actions, "3"),
+        (Topic::Actions, "01"),
+        (Topic::Actions, "robot1"),
+        (Topic::Actions, "world"),
+    ] {
+        assert_eq!(origin_of(topic, chunk, 3), no_one, "{topic:?} {chunk}");
+    }
 }

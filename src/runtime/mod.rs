@@ -47,6 +47,8 @@ pub(crate) mod testing {
 }
 #[cfg(feature = "zenoh")]
 pub mod zenoh;
+#[cfg(feature = "zenoh")]
+pub mod zenoh_tls;
 
 use std::time::Duration;
 

@@ -106,9 +106,10 @@ pub enum Addressee {
 /// every party a stream of its own that admits one publisher, and names the publisher of
 /// every sample by an id no other process can take ([`Origin::World`], [`Origin::Robot`],
 /// [`Origin::Observer`]); a receiver accepts a block only from the publisher the world
-/// admitted for its stream. The in-process and Zenoh transports tell no publishers apart
-/// ([`Origin::Unchecked`]: in-process parties are one program, Zenoh's are as trusted as
-/// its network configuration makes them).
+/// admitted for its stream. Zenoh keeps a key per sender and names the stream by it,
+/// with one id for every stream (who may put on a key is the network configuration's to
+/// say). The in-process transport tells no publishers apart ([`Origin::Unchecked`]: its
+/// parties are one program).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Origin {
     /// The transport cannot tell publishers apart: the message is taken on its content.
@@ -117,7 +118,8 @@ pub enum Origin {
     World(u128),
     /// On robot `.0`'s stream, from the publisher with this id.
     Robot(usize, u128),
-    /// On observer `.0`'s stream (a tap, which may publish but is never admitted).
+    /// On observer `.0`'s stream (a tap, which may publish but is never admitted), or, over
+    /// Zenoh, on a key of no party (`.0` is then `usize::MAX`).
     Observer(usize, u128),
 }
 

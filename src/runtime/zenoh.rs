@@ -2,12 +2,25 @@
 //! fixed-layout messages as over iceoryx2, byte for byte, through Zenoh sessions, so a
 //! team can span hosts.
 //!
-//! - **Key expressions** carry the run identifier, as the iceoryx2 service names do:
-//!   `fedaif/<run>/control/r<i>` (world → robot i: a host receives only the control
-//!   messages of its own robots), `fedaif/<run>/actions` (robots → world) and
-//!   `fedaif/<run>/blocks` (robots → robots and the world). [`Transport::publish_to`] on
-//!   [`Topic::Control`] puts the message on each addressee's key; on the other topics the
-//!   addressees are only a wake-up hint, and every subscriber receives the message.
+//! - **Key expressions** carry the run identifier and, like the iceoryx2 service names,
+//!   one stream per sender: `fedaif/<run>/control/<i>` (world → robot i: a host receives
+//!   only the control messages of its own robots), `fedaif/<run>/actions/<i>` (robot i →
+//!   world), `fedaif/<run>/blocks/world` and `fedaif/<run>/blocks/robot<i>` (blocks, read
+//!   by the world and every robot through `fedaif/<run>/blocks/*`).
+//!   [`Transport::publish_to`] on [`Topic::Control`] puts the message on each addressee's
+//!   key; on the other topics the addressees are only a wake-up hint.
+//! - **Origins**: Zenoh cannot name a sample's publisher, but the key names its stream:
+//!   a receiver hands on a sample from `blocks/robot<i>` or `actions/<i>` as
+//!   [`Origin::Robot`] and from `blocks/world` as [`Origin::World`], all with the one id
+//!   [`STREAM_ID`] (which every endpoint announces as its publisher), and a sample on a
+//!   key of no party (`blocks/intruder`, `blocks/robot99` in a team of 3) as
+//!   [`Origin::Observer`], which every receiver refuses. So the checks above the
+//!   transport hold as over iceoryx2: a block in robot 1's name on robot 2's stream is a
+//!   retransmission, taken only when its digest is the one in the world's manifest. Who
+//!   may put on a key is the network configuration's to say: with Zenoh's access control
+//!   binding each robot's TLS certificate to its own keys (`fedaif zenoh-tls`), a stream
+//!   has one sender, as an iceoryx2 service with one publisher does; without it, anyone
+//!   who reaches the team may put on any key.
 //! - **Nothing is dropped in a strict team**: publishers use reliable delivery (Zenoh's
 //!   default) and [`CongestionControl::Block`]; every message is sent at once
 //!   (`express`, no batching). A subscriber hands each sample to one FIFO channel of
@@ -67,6 +80,12 @@ pub const CAPACITY: usize = 4096;
 pub const SIGNAL_CHECK: Duration = Duration::from_millis(50);
 /// What opening a session may take beyond the connect timeout before it is an error.
 pub const OPEN_GRACE: Duration = Duration::from_secs(2);
+/// The publisher id of every Zenoh stream (see the module's docs): the key names the
+/// stream, and the network configuration says who may put on it.
+pub const STREAM_ID: u128 = u128::from_le_bytes(*b"fedaif zenoh key");
+/// Keepalives per lease on a TLS link (Zenoh's `transport/link/tx/keep_alive`, 4 by
+/// default), unless the configuration file sets it: see [`ZenohOptions::zenoh_config`].
+pub const TLS_KEEP_ALIVE: u32 = 100;
 /// The range of the default ports: below Linux's ephemeral ports (32768 and up).
 const PORTS: std::ops::Range<u16> = 20_000..32_000;
 
@@ -182,6 +201,21 @@ impl ZenohOptions {
                     .map_err(bad(format!("setting {key} in the Zenoh configuration")))?;
             }
         }
+        // Zenoh 1.10's TLS link can hold a written message until the link's next write
+        // (strict teams over TLS on loopback stalled until their phase timeout in 7 of 13
+        // runs here; in none of 18 with this): keepalives on an idle link every
+        // hundredth of the lease (100 ms by default) push it out, unless the file says.
+        let endpoints = ["listen/endpoints", "connect/endpoints"]
+            .iter()
+            .filter_map(|k| c.get_json(k).ok())
+            .collect::<String>();
+        let keep_alive = "transport/link/tx/keep_alive";
+        if endpoints.contains("\"tls/")
+            && c.get_json(keep_alive).ok() == ::zenoh::Config::default().get_json(keep_alive).ok()
+        {
+            c.insert_json5(keep_alive, &TLS_KEEP_ALIVE.to_string())
+                .map_err(bad(format!("setting {keep_alive} in the Zenoh configuration")))?;
+        }
         if let Some(phase) = self.tolerant_phase {
             let close = (phase / 4).clamp(Duration::from_millis(500), Duration::from_secs(5));
             let lease = phase.clamp(Duration::from_secs(1), Duration::from_secs(10));
@@ -243,13 +277,36 @@ fn zenoh_error(what: String, e: ::zenoh::Error) -> TransportError {
     TransportError::Zenoh { what, reason: message }
 }
 
-/// The key expression of `topic` in run `run` (`control/r<i>` for robot i's control).
+/// The key expression of `topic` in run `run` (such as `control/1` or `blocks/robot1`).
 pub fn key(run: &str, topic: &str) -> String {
     format!("fedaif/{run}/{topic}")
 }
 
-/// A received message: its topic and bytes.
-type Received = (Topic, Vec<u8>);
+/// The stream a sample on `topic` came from, by the last chunk of its key: `world` or
+/// `robot<i>` on the blocks, `<i>` on the actions (robots of a team of `team`); any other
+/// key is no party's ([`Origin::Observer`], refused by every receiver). Control comes
+/// from the world, the only party that puts on a robot's control key.
+pub fn origin_of(topic: Topic, chunk: &str, team: usize) -> Origin {
+    let robot = |digits: &str| {
+        digits
+            .parse::<usize>()
+            .ok()
+            .filter(|i| *i < team && i.to_string() == digits)
+    };
+    let found = match topic {
+        Topic::Control => Some(Origin::World(STREAM_ID)),
+        Topic::Blocks if chunk == "world" => Some(Origin::World(STREAM_ID)),
+        Topic::Blocks => chunk
+            .strip_prefix("robot")
+            .and_then(robot)
+            .map(|i| Origin::Robot(i, STREAM_ID)),
+        Topic::Actions => robot(chunk).map(|i| Origin::Robot(i, STREAM_ID)),
+    };
+    found.unwrap_or(Origin::Observer(usize::MAX, 0))
+}
+
+/// A received message: its topic, its stream and its bytes.
+type Received = (Topic, Origin, Vec<u8>);
 
 /// One endpoint (the world or a robot) of a team over Zenoh.
 pub struct Zenoh {
@@ -297,7 +354,7 @@ impl Zenoh {
         let config = options.zenoh_config(run, role)?;
         let session = open_session(config, options, run, role)?;
         let (tx, rx) = bounded(CAPACITY);
-        let sub = |topic: Topic, name: &str| subscriber(&session, key(run, name), topic, tx.clone());
+        let sub = |topic: Topic, name: &str| subscriber(&session, key(run, name), topic, team, tx.clone());
         let congestion = CongestionControl::Block;
         let publisher = |name: &str| -> Result<Publisher<'static>, TransportError> {
             let k = key(run, name);
@@ -311,20 +368,20 @@ impl Zenoh {
         };
         let (subscribers, publishers, control) = match role {
             Role::World => (
-                vec![sub(Topic::Actions, "actions")?, sub(Topic::Blocks, "blocks")?],
-                vec![(Topic::Blocks, publisher("blocks")?)],
+                vec![sub(Topic::Actions, "actions/*")?, sub(Topic::Blocks, "blocks/*")?],
+                vec![(Topic::Blocks, publisher("blocks/world")?)],
                 (0..team)
-                    .map(|i| publisher(&format!("control/r{i}")))
+                    .map(|i| publisher(&format!("control/{i}")))
                     .collect::<Result<Vec<_>, _>>()?,
             ),
             Role::Robot(i) => (
                 vec![
-                    sub(Topic::Control, &format!("control/r{i}"))?,
-                    sub(Topic::Blocks, "blocks")?,
+                    sub(Topic::Control, &format!("control/{i}"))?,
+                    sub(Topic::Blocks, "blocks/*")?,
                 ],
                 vec![
-                    (Topic::Actions, publisher("actions")?),
-                    (Topic::Blocks, publisher("blocks")?),
+                    (Topic::Actions, publisher(&format!("actions/{i}"))?),
+                    (Topic::Blocks, publisher(&format!("blocks/robot{i}"))?),
                 ],
                 Vec::new(),
             ),
@@ -355,11 +412,11 @@ impl Zenoh {
         &self.session
     }
 
-    fn deliver(&mut self, n: &mut usize, first: Received, on: &mut dyn FnMut(Topic, &[u8])) {
-        on(first.0, &first.1);
+    fn deliver(&mut self, n: &mut usize, first: Received, on: &mut dyn FnMut(Topic, Origin, &[u8])) {
+        on(first.0, first.1, &first.2);
         *n += 1;
-        while let Ok((topic, msg)) = self.rx.try_recv() {
-            on(topic, &msg);
+        while let Ok((topic, origin, msg)) = self.rx.try_recv() {
+            on(topic, origin, &msg);
             *n += 1;
         }
     }
@@ -417,19 +474,23 @@ fn open_session(
     }
 }
 
-/// A subscriber on `key` that hands every sample, as `topic`, to the endpoint's channel
-/// (waiting while the channel is full: nothing is dropped).
+/// A subscriber on `key` that hands every sample, as `topic` from the stream its key
+/// names ([`origin_of`]), to the endpoint's channel (waiting while the channel is full:
+/// nothing is dropped).
 fn subscriber(
     session: &::zenoh::Session,
     key: String,
     topic: Topic,
+    team: usize,
     tx: Sender<Received>,
 ) -> Result<Subscriber<()>, TransportError> {
     session
         .declare_subscriber(key.clone())
         .callback(move |sample| {
+            let k = sample.key_expr().as_str();
+            let origin = origin_of(topic, k.rsplit('/').next().unwrap_or(k), team);
             // The endpoint is gone when the channel is closed: nothing left to deliver to.
-            let _ = tx.send((topic, sample.payload().to_bytes().into_owned()));
+            let _ = tx.send((topic, origin, sample.payload().to_bytes().into_owned()));
         })
         .wait()
         .map_err(|e| zenoh_error(format!("declaring the subscriber on {key}"), e))
@@ -500,7 +561,6 @@ impl Transport for Zenoh {
         timeout: Duration,
         on: &mut dyn FnMut(Topic, Origin, &[u8]),
     ) -> Result<usize, TransportError> {
-        let on = &mut |topic: Topic, bytes: &[u8]| on(topic, Origin::Unchecked, bytes);
         let check = || {
             if stop_requested() {
                 Err(TransportError::Interrupted)
@@ -552,6 +612,11 @@ impl Transport for Zenoh {
                 }
             }
         }
+    }
+
+    /// Every stream's id (see the module's docs).
+    fn block_publisher(&self) -> Option<u128> {
+        Some(STREAM_ID)
     }
 
     /// A new session with new declarations; the old one is closed on a thread of its own
