@@ -286,14 +286,22 @@ fn body() -> impl Strategy<Value = Body<RockSample>> {
             fingerprint,
             pid,
             reserved: 0,
+            sent_ns: 0,
             publisher: [0; 16],
             mac: [0; 32],
         })),
-        (any::<bool>(), any::<u64>(), cell()).prop_map(|(rejoin, nonce, state)| Body::Start(Start {
-            rejoin,
-            nonce,
-            state
-        })),
+        (any::<bool>(), any::<u64>(), any::<[u64; 3]>(), cell()).prop_map(|(rejoin, nonce, [a, b, c], state)| {
+            Body::Start(Start {
+                rejoin,
+                nonce,
+                clock: fedaif::runtime::protocol::Handshake {
+                    hello_sent_ns: a,
+                    hello_received_ns: b,
+                    sent_ns: c,
+                },
+                state,
+            })
+        }),
         (t.clone(), cell(), order()).prop_map(|(t, state, order)| Body::RoundStart(RoundStart { t, state, order })),
         (t.clone(), action()).prop_map(|(t, action)| Body::Act { t, action }),
         (t, -10.0..10.0f64, obs()).prop_map(|(t, reward, obs)| Body::Step(Step { t, reward, obs })),
@@ -305,7 +313,12 @@ fn body() -> impl Strategy<Value = Body<RockSample>> {
         })),
         any::<bool>().prop_map(|last| Body::Shutdown { last }),
         report().prop_map(Body::Bye),
-        Just(Body::Ready),
+        (any::<i64>(), any::<u64>()).prop_map(|(offset_ns, round_trip_ns)| Body::Ready(
+            fedaif::runtime::protocol::ClockEstimate {
+                offset_ns,
+                round_trip_ns
+            }
+        )),
         (any::<bool>(), vec(any::<bool>(), ROBOTS), any::<u8>())
             .prop_map(|(replay, seen, d)| manifest(replay, seen, d)),
     ]
@@ -407,6 +420,7 @@ fn misfit() -> impl Strategy<Value = Injection> {
                 Body::Start(Start {
                     rejoin,
                     nonce: 0,
+                    clock: Default::default(),
                     state
                 })
             )),
@@ -414,7 +428,7 @@ fn misfit() -> impl Strategy<Value = Injection> {
                 .prop_map(|(round, replay, seen, d)| (round, manifest(replay, seen, d))),
             (any_round.clone(), body()).prop_filter_map("robot-to-world kinds", |(round, b)| matches!(
                 b,
-                Body::Hello(_) | Body::Act { .. } | Body::RoundDone(_) | Body::Bye(_) | Body::Ready
+                Body::Hello(_) | Body::Act { .. } | Body::RoundDone(_) | Body::Bye(_) | Body::Ready(_)
             )
             .then_some((round, b))),
         ],
@@ -446,7 +460,7 @@ fn misfit() -> impl Strategy<Value = Injection> {
                     | Body::Step(_)
                     | Body::Shutdown { .. }
                     | Body::Manifest(_)
-                    | Body::Ready
+                    | Body::Ready(_)
             )
             .then_some((round, b))),
         ],
@@ -570,6 +584,7 @@ fn forged_hello_changes_nothing() {
         fingerprint,
         pid: 3,
         reserved: 0,
+        sent_ns: 0,
         publisher: [0; 16],
         mac: [0; 32],
     };

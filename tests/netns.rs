@@ -761,8 +761,8 @@ fn clean_team(lab: &mut Lab) {
     common::assert_equals_in_process::<RockSample>(&report);
     let note = lab.procs[0].stdout();
     assert!(
-        note.contains(&lab.world_endpoint(7447)) && note.contains("mean nothing"),
-        "the world's latency note says the clocks of other hosts do not compare: {note}"
+        note.contains("offset its handshake estimated") && note.contains("clock offsets (world − robot"),
+        "the world's report puts the robots' readings on its clock by estimated offsets: {note}"
     );
     println!(
         "clean: a strict team of {ROBOTS} robots completed 2 episodes across {} namespaces in {:.1} s \

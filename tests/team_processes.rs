@@ -1203,6 +1203,7 @@ fn a_hello_without_the_runs_secret_is_refused_and_counted() {
             fingerprint: spec.fingerprint(),
             pid: 4242,
             reserved: 0,
+            sent_ns: 0,
             publisher: [0; 16],
             mac,
         };
@@ -1415,4 +1416,69 @@ fn a_tap_stopped_for_30_s_does_not_hold_up_a_strict_team() {
     assert!(said.contains("the team has ended"), "{said}");
     drop(watcher);
     assert_eq!(iox_files(), before, "iceoryx2 files left behind");
+}
+
+/// A robot whose clock is 5 s ahead of the host's (as one on another host may be): with
+/// `--clock-offsets on` the world puts its readings on the world's clock by the offset
+/// its handshake estimated, which is within half the handshake's round trip of the true
+/// -5 s, and the commitment hops stay in milliseconds; read as they are
+/// (`--clock-offsets off`), the hops into and out of that robot are off by 5 s.
+#[test]
+fn clock_offsets_from_the_handshake_put_a_skewed_robot_on_the_worlds_clock() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iox_files();
+    const SKEW: i64 = 5_000_000_000;
+    let mut hops = Vec::new();
+    for mode in ["on", "off"] {
+        let json = std::env::temp_dir().join(format!("fedaif-clock-{mode}-{}.json", std::process::id()));
+        let _removed = common::RemovedAtEnd(json.clone());
+        let run = format!("clock-{mode}-{}", std::process::id());
+        let mut child = team(
+            &run,
+            &[
+                "--episodes",
+                "3",
+                "--clock-offsets",
+                mode,
+                "--json",
+                json.to_str().unwrap(),
+            ],
+        )
+        .env(fedaif::runtime::launcher::CLOCK_SKEW_VAR, format!("1:{SKEW}"))
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+        let status = wait_with_deadline(&mut child, Duration::from_secs(60), "the team");
+        let mut stdout = String::new();
+        std::io::Read::read_to_string(&mut child.stdout.take().unwrap(), &mut stdout).unwrap();
+        assert!(status.success(), "{mode}: {status}\n{stdout}");
+        let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let offsets = r["clocks"]["offsets"].as_array().unwrap();
+        assert_eq!(offsets.len(), 3);
+        // Estimated either way; used only when on.
+        for (i, o) in offsets.iter().enumerate() {
+            let (offset, rtt) = (o["offset_ns"].as_i64().unwrap(), o["round_trip_ns"].as_i64().unwrap());
+            let truth = if i == 1 { -SKEW } else { 0 };
+            assert!(
+                (offset - truth).abs() <= rtt / 2 + 1,
+                "{mode}: robot {i}: offset {offset} ns, round trip {rtt} ns, true offset {truth}"
+            );
+        }
+        assert_eq!(
+            r["clocks"]["read_on"],
+            if mode == "on" { "estimated offsets" } else { "one clock" }
+        );
+        if mode == "on" {
+            assert!(
+                stdout.contains("clock offsets (world − robot") && stdout.contains("NTP-style"),
+                "{stdout}"
+            );
+        }
+        hops.push(r["latency_us"]["hop"]["max"].as_f64().unwrap());
+    }
+    // Corrected: a hop is at most the largest estimate's error plus a real hop; as they
+    // are, the hop into robot 1 reads 5 s more than it took.
+    assert!(hops[0] < 1e6, "corrected hops up to {} µs", hops[0]);
+    assert!(hops[1] > 4e6, "uncorrected hops only up to {} µs", hops[1]);
+    assert_eq!(iox_files(), before, "shared-memory files left behind");
 }

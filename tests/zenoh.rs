@@ -423,16 +423,29 @@ fn world_and_robots_exchange_messages_over_loopback() {
     assert_eq!(quiet(&mut r1), 0, "actions reach the world only");
 }
 
-/// The world's note on latencies says whether the clocks of its figures compare.
+/// The world's note on latencies says whose clock its figures are read on: over Zenoh on
+/// loopback the host's, as they are; with the world elsewhere each robot's shifted by
+/// its estimated offset, unless `--clock-offsets off` (then they mean nothing).
 #[test]
 fn the_latency_note_says_whether_the_clocks_compare() {
-    use fedaif::runtime::launcher::{TransportArgs, TransportName};
+    use fedaif::runtime::ClockEstimate;
+    use fedaif::runtime::launcher::{ClockOffsets, TransportArgs, TransportName};
     let zenoh = TransportArgs {
         transport: TransportName::Zenoh,
         ..TransportArgs::default()
     };
-    assert_eq!(TransportArgs::default().latency_note("r"), None);
-    let on_loopback = zenoh.latency_note("r").expect("a note");
+    let offsets = [
+        Some(ClockEstimate {
+            offset_ns: 10,
+            round_trip_ns: 4_000,
+        }),
+        Some(ClockEstimate {
+            offset_ns: -5,
+            round_trip_ns: 9_000,
+        }),
+    ];
+    assert_eq!(TransportArgs::default().latency_note("r", &offsets), None);
+    let on_loopback = zenoh.latency_note("r", &offsets).expect("a note");
     assert!(
         on_loopback.contains("CLOCK_MONOTONIC") && on_loopback.contains("all four hold"),
         "{on_loopback}"
@@ -441,8 +454,25 @@ fn the_latency_note_says_whether_the_clocks_compare() {
         zenoh_listen: Some("tcp/192.0.2.7:7447".into()),
         ..zenoh.clone()
     };
-    let note = remote.latency_note("r").expect("a note");
-    assert!(note.contains("mean nothing") && note.contains("192.0.2.7"), "{note}");
+    let note = remote.latency_note("r", &offsets).expect("a note");
+    assert!(note.contains("estimated") && note.contains("4.5 µs"), "{note}");
+    let raw = TransportArgs {
+        clock_offsets: ClockOffsets::Off,
+        ..remote.clone()
+    };
+    let note = raw.latency_note("r", &offsets).expect("a note");
+    assert!(note.contains("mean nothing"), "{note}");
+    let forced = TransportArgs {
+        clock_offsets: ClockOffsets::On,
+        ..TransportArgs::default()
+    };
+    let note = forced
+        .latency_note("r", &[None, offsets[0]])
+        .expect("a note over iceoryx2 too");
+    assert!(
+        note.contains("2.0 µs") && note.contains("1 robot(s) without an estimate"),
+        "{note}"
+    );
 }
 
 /// `fedaif zenoh-tls` writes one private file per party and the authority's certificate,

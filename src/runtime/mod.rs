@@ -54,7 +54,7 @@ use std::time::Duration;
 
 use thiserror::Error;
 
-pub use protocol::RobotCounters;
+pub use protocol::{ClockEstimate, RobotCounters};
 pub use robot::run_robot;
 pub use spec::{MAX_TEAM, Phase, PhaseTimeouts, SpecError, TeamSettings, TeamSpec};
 pub use transport::{Addressee, Fill, InProc, Origin, Topic, Transport, TransportError};

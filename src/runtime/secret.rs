@@ -157,11 +157,12 @@ impl RunSecret {
 
     fn hello_tag(&self, robot: u16, h: &Hello) -> blake3::Hash {
         let mut m = Vec::with_capacity(64);
-        m.extend_from_slice(b"fedaif hello v2\0");
+        m.extend_from_slice(b"fedaif hello v3\0");
         m.extend_from_slice(&robot.to_le_bytes());
         m.extend_from_slice(&h.nonce.to_le_bytes());
         m.extend_from_slice(&h.fingerprint.to_le_bytes());
         m.extend_from_slice(&h.pid.to_le_bytes());
+        m.extend_from_slice(&h.sent_ns.to_le_bytes());
         m.extend_from_slice(&h.publisher);
         blake3::keyed_hash(&self.0, &m)
     }
@@ -188,6 +189,7 @@ mod tests {
             fingerprint: 11,
             pid: 13,
             reserved: 0,
+            sent_ns: 17,
             publisher: [5; 16],
             mac: [0; 32],
         }
@@ -204,12 +206,13 @@ mod tests {
         assert!(a.verify_hello(1, &h));
         assert!(!b.verify_hello(1, &h), "another run's key");
         assert!(!a.verify_hello(2, &h), "another robot");
-        for f in 0..4 {
+        for f in 0..5 {
             let mut g = h;
             match f {
                 0 => g.nonce += 1,
                 1 => g.fingerprint ^= 1,
                 2 => g.pid += 1,
+                3 => g.sent_ns += 1,
                 _ => g.publisher[15] ^= 1,
             }
             assert!(!a.verify_hello(1, &g), "field {f} changed");

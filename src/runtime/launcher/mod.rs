@@ -15,7 +15,7 @@ pub use args::{
     parse_unsigned,
 };
 pub use error::{LaunchError, Result};
-pub use net::{Endpoint, TransportArgs, TransportName};
+pub use net::{ClockOffsets, Endpoint, TransportArgs, TransportName};
 pub use output::print_report;
 pub use tap::{TapArgs, tap_main};
 
@@ -26,7 +26,7 @@ use super::cleanup::{CLEANUP_LIMIT, clean_earlier_runs};
 use super::faults::Faulty;
 use super::iox2::{OnFull, Role, Sizing};
 use super::world::WorldReport;
-use super::{TeamSpec, run_robot, world::run_world_watched};
+use super::{TeamSpec, run_robot, world::run_world_clocked};
 use crate::testbed::{Testbed, TestbedName, Visit};
 use crate::wire::Encoding;
 use args::{check_run_id, child_spec, child_testbed};
@@ -107,14 +107,17 @@ fn world_for<T: Testbed>(args: &WorldArgs, spec: TeamSpec<T>) -> Result<()> {
     } else {
         traced.0
     };
-    let report = run_world_watched(t_run, &spec, stop_after, &mut |p| show_progress(&bar, p, stop_after))?;
+    let clocks = args.team.net.clocks(&args.run);
+    let report = run_world_clocked(t_run, &spec, stop_after, clocks, &mut |p| {
+        show_progress(&bar, p, stop_after)
+    })?;
     bar.finish_and_clear();
     drop(t);
     print_report(&mut std::io::stdout(), &spec, &report, stop_after).map_err(|e| LaunchError::Process {
         what: "printing the report".into(),
         source: e,
     })?;
-    if let Some(note) = args.team.net.latency_note(&args.run) {
+    if let Some(note) = args.team.net.latency_note(&args.run, &report.offsets) {
         println!("{note}");
     }
     if let Some(path) = &args.out.json {
@@ -290,6 +293,34 @@ pub fn soak_failures<T: Testbed>(spec: &TeamSpec<T>, r: &WorldReport) -> Vec<Str
     out
 }
 
+/// The environment variable that skews robots' clocks, for testing the clock offset
+/// estimate: `ROBOT:NANOSECONDS[,ROBOT:NANOSECONDS...]`, such as `1:5000000000` (robot 1's
+/// clock 5 s ahead of the host's).
+pub const CLOCK_SKEW_VAR: &str = "FEDAIF_TEST_CLOCK_SKEW";
+
+/// Skew this robot's clock as [`CLOCK_SKEW_VAR`] says (a malformed value is an error).
+fn test_clock_skew(id: usize) -> Result<()> {
+    let Ok(v) = std::env::var(CLOCK_SKEW_VAR) else {
+        return Ok(());
+    };
+    for part in v.split(',') {
+        let parsed = part
+            .split_once(':')
+            .and_then(|(r, ns)| Some((r.trim().parse::<usize>().ok()?, ns.trim().parse::<i64>().ok()?)));
+        let Some((robot, ns)) = parsed else {
+            return Err(LaunchError::arg(
+                CLOCK_SKEW_VAR,
+                &v,
+                "is not ROBOT:NANOSECONDS[,ROBOT:NANOSECONDS...]",
+            ));
+        };
+        if robot == id {
+            super::protocol::set_clock_skew(ns);
+        }
+    }
+    Ok(())
+}
+
 /// Entry point of `fedaif robot`.
 pub fn robot_main(args: &RobotArgs) -> Result<()> {
     die_with_launcher();
@@ -315,6 +346,7 @@ fn robot_for<T: Testbed>(args: &RobotArgs, spec: TeamSpec<T>) -> Result<()> {
             last: spec.robots() - 1,
         });
     }
+    test_clock_skew(args.id)?;
     let spec = spec.with_secret(args::run_secret(&args.secret, &args.run)?);
     let faults = args.faults.config(&spec, args.id)?;
     start_trace(args.trace_dir.as_deref(), Some(args.id))?;

@@ -6,7 +6,9 @@ use std::time::Duration;
 
 use super::super::faults::FaultStats;
 use super::super::iox2::{Iox2, OnFull, Role, Sizing};
+use super::super::protocol::ClockEstimate;
 use super::super::transport::{Addressee, Fill, Origin, Topic, Transport, TransportError};
+use super::super::world::Clocks;
 use super::error::{LaunchError, Result};
 
 /// The transports on the command line.
@@ -38,6 +40,25 @@ pub struct TransportArgs {
     /// derived from the run identifier, 20000 to 31999).
     #[arg(long, value_name = "ENDPOINT")]
     pub zenoh_listen: Option<String>,
+    /// Whose clock the world reads the commitment phase and hop on: off (every process
+    /// reads the host's CLOCK_MONOTONIC, true on one host), on (each robot's readings are
+    /// put on the world's clock by the offset its handshake estimated, NTP-style: for
+    /// robots on other hosts), or auto (on over Zenoh unless the world listens on
+    /// loopback).
+    #[arg(long, value_enum, default_value = "auto")]
+    pub clock_offsets: ClockOffsets,
+}
+
+/// `--clock-offsets`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum ClockOffsets {
+    /// On over Zenoh unless the world listens on loopback, off otherwise.
+    #[default]
+    Auto,
+    /// Each robot's readings on the world's clock by its estimated offset.
+    On,
+    /// Every reading as it is (one host).
+    Off,
 }
 
 impl TransportArgs {
@@ -63,37 +84,77 @@ impl TransportArgs {
         Ok(())
     }
 
-    /// What the world's latency figures mean over this transport, for its report
-    /// (`None` over iceoryx2, where every process is on one host). The commitment phase
-    /// and hop subtract CLOCK_MONOTONIC readings taken in two processes: comparable on one
-    /// host only. The act phase and the fusion phase are measured within one process.
-    pub fn latency_note(&self, run: &str) -> Option<String> {
+    /// Whether the world of run `run` listens on loopback over Zenoh (`None`: not Zenoh,
+    /// or a configuration file says where).
+    fn zenoh_loopback(&self, run: &str) -> Option<(bool, String)> {
         // No Zenoh team runs in a build without the feature.
         if self.transport != TransportName::Zenoh || !cfg!(feature = "zenoh") {
             return None;
         }
-        let endpoint = self.world_endpoint(run);
-        let host = endpoint.as_deref().and_then(|e| e.split_once('/')).map(|(_, a)| {
+        let endpoint = self.world_endpoint(run)?;
+        let host = endpoint.split_once('/').map(|(_, a)| {
             let host = a.rsplit_once(':').map_or(a, |(h, _)| h);
             host.trim_start_matches('[').trim_end_matches(']').to_string()
         });
         let loopback = host
             .as_deref()
             .is_some_and(|h| h == "localhost" || h == "::1" || h.starts_with("127."));
-        let clocks = "over Zenoh, the commitment phase and hop subtract CLOCK_MONOTONIC readings of two \
-                      processes, comparable only on one host; the act and fusion phases are measured \
-                      within one process";
-        Some(match (loopback, endpoint) {
-            (true, Some(e)) => format!(
-                "{clocks}. This world listens on loopback ({e}): every process ran on this host, so all four hold."
-            ),
-            (false, Some(e)) => format!(
-                "{clocks}. This world listens on {e}: for robots on other hosts the commitment phase and hop mix clocks and mean nothing."
-            ),
-            (_, None) => format!(
-                "{clocks}. With robots on other hosts the commitment phase and hop mix clocks and mean nothing."
-            ),
-        })
+        Some((loopback, endpoint))
+    }
+
+    /// Whose clock the world reads the commitment phase and hop on (`--clock-offsets`).
+    pub fn clocks(&self, run: &str) -> Clocks {
+        match self.clock_offsets {
+            ClockOffsets::On => Clocks::Estimated,
+            ClockOffsets::Off => Clocks::Shared,
+            ClockOffsets::Auto if self.transport != TransportName::Zenoh => Clocks::Shared,
+            ClockOffsets::Auto => match self.zenoh_loopback(run) {
+                Some((true, _)) => Clocks::Shared,
+                _ => Clocks::Estimated,
+            },
+        }
+    }
+
+    /// What the world's latency figures mean, for its report (`None` over iceoryx2 with
+    /// the clocks read as they are, where every process is on one host). The commitment
+    /// phase and hop subtract readings taken in two processes; the act phase and the
+    /// fusion phase are measured within one process. `offsets` are the robots' estimates.
+    pub fn latency_note(&self, run: &str, offsets: &[Option<ClockEstimate>]) -> Option<String> {
+        let within = "the act and fusion phases are measured within one process";
+        match self.clocks(run) {
+            Clocks::Estimated => {
+                let worst = offsets.iter().flatten().map(|c| c.round_trip_ns / 2).max();
+                let missing = offsets.iter().filter(|c| c.is_none()).count();
+                Some(format!(
+                    "the commitment phase and hop read each robot's clock shifted onto the world's by the offset \
+                     its handshake estimated (NTP-style: Hello and Start timestamps; off by at most half the \
+                     handshake's round trip, here at most {}{}), so they hold for robots on other hosts; {within}.",
+                    worst.map_or_else(|| "unknown".to_string(), |w| format!("{:.1} µs", w as f64 / 1e3)),
+                    if missing > 0 {
+                        format!("; {missing} robot(s) without an estimate left out")
+                    } else {
+                        String::new()
+                    }
+                ))
+            }
+            Clocks::Shared => {
+                let clocks = format!(
+                    "the commitment phase and hop subtract CLOCK_MONOTONIC readings of two processes, as they are \
+                     (--clock-offsets off), comparable only on one host; {within}"
+                );
+                match self.zenoh_loopback(run) {
+                    None if self.transport == TransportName::Iceoryx2 => None,
+                    Some((true, e)) => Some(format!(
+                        "over Zenoh, {clocks}. This world listens on loopback ({e}): every process ran on this host, \
+                         so all four hold."
+                    )),
+                    _ => Some(format!(
+                        "over Zenoh, {clocks}. With robots on other hosts the commitment phase and hop mix clocks \
+                         and mean nothing."
+                    )),
+                }
+            }
+        }
     }
 
     /// The endpoint the world of run `run` listens on over Zenoh, as far as the options
@@ -124,6 +185,11 @@ impl TransportArgs {
         }
         if let Some(e) = &self.zenoh_listen {
             a.extend(["--zenoh-listen".into(), e.clone()]);
+        }
+        if self.clock_offsets != ClockOffsets::Auto {
+            if let Some(v) = clap::ValueEnum::to_possible_value(&self.clock_offsets) {
+                a.extend(["--clock-offsets".into(), v.get_name().to_string()]);
+            }
         }
         a
     }
@@ -306,5 +372,10 @@ mod tests {
                 "tcp/127.0.0.1:7447"
             ]
         );
+        let on = TransportArgs {
+            clock_offsets: ClockOffsets::On,
+            ..TransportArgs::default()
+        };
+        assert_eq!(on.to_args(), ["--transport", "iceoryx2", "--clock-offsets", "on"]);
     }
 }

@@ -94,6 +94,26 @@ pub fn print_report<T: Testbed>(
     writeln!(out, "  commitment hop     {}", percentiles(&r.hist.hop, 1e3))?;
     writeln!(out, "  act phase / step   {}", percentiles(&r.hist.act_step, 1e3))?;
     writeln!(out, "  fusion phase       {}", percentiles(&r.hist.fusion, 1e3))?;
+    if r.clocks == crate::runtime::world::Clocks::Estimated {
+        let offsets: Vec<String> = r
+            .offsets
+            .iter()
+            .enumerate()
+            .map(|(i, c)| match c {
+                Some(c) => format!(
+                    "robot {i} {:+.3} ms (±{:.1} µs)",
+                    c.offset_ns as f64 / 1e6,
+                    c.round_trip_ns as f64 / 2e3
+                ),
+                None => format!("robot {i} unknown"),
+            })
+            .collect();
+        writeln!(
+            out,
+            "  clock offsets (world − robot, from each handshake): {}",
+            offsets.join(", ")
+        )?;
+    }
     writeln!(
         out,
         "\n{:<20} {:>8} {:>16} {:>13}",
@@ -316,6 +336,13 @@ pub(super) fn write_json<T: Testbed>(path: &Path, spec: &TeamSpec<T>, r: &WorldR
         },
         "failures": soak_failures(spec, r),
         "elapsed_s": r.elapsed.as_secs_f64(),
+        "clocks": {
+            "read_on": match r.clocks {
+                crate::runtime::world::Clocks::Shared => "one clock",
+                crate::runtime::world::Clocks::Estimated => "estimated offsets",
+            },
+            "offsets": r.offsets,
+        },
         "latency_us": {
             "commitment": percentile_json(&r.hist.commitment),
             "hop": percentile_json(&r.hist.hop),

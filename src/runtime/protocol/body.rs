@@ -5,15 +5,15 @@
 //!
 //! | kind | body |
 //! |---|---|
-//! | Hello | `nonce u64`, `fingerprint u64` (of the team specification), `pid u32`, `0u32`, `publisher [u8; 16]` (the id of the robot's block publisher, `u128`; zero where the transport has none), `mac [u8; 32]` (keyed hash under the run's secret) |
-//! | Start | `rejoin u8` (0/1), `0u8`, `state_len u16`, the robot's state |
+//! | Hello | `nonce u64`, `fingerprint u64` (of the team specification), `pid u32`, `0u32`, `sent_ns u64` (the robot's clock when it sent this Hello), `publisher [u8; 16]` (the id of the robot's block publisher, `u128`; zero where the transport has none), `mac [u8; 32]` (keyed hash under the run's secret) |
+//! | Start | `rejoin u8` (0/1), `0u8`, `state_len u16`, `nonce u64` (of the Hello answered), `hello_sent_ns u64` (that Hello's `sent_ns`), `hello_received_ns u64` and `sent_ns u64` (the world's clock when it received that Hello and sent this Start), the robot's state |
 //! | RoundStart | `t u32` (first step), `order_len u16`, `state_len u16`, the state, then `order_len` robot ids `u16` (distinct, on the team) |
 //! | Act | `t u32`, `len u16`, `0u16`, the action |
 //! | Step | `t u32`, `len u16`, `0u16`, `reward f64` (finite), the observation |
 //! | RoundDone | `t_recv_ns u64`, `t_send_ns u64`, `fuse_ns u64`, then a report |
 //! | Shutdown | `last u8` (0/1), seven zero bytes |
 //! | Bye | a report: [`RobotCounters`] (17 × `u64`), `held u64`, `digest u64` |
-//! | Ready | empty |
+//! | Ready | `offset_ns i64`, `round_trip_ns u64`: the robot's estimate of the world's clock minus its own, and the handshake's round trip ([`ClockEstimate`]) |
 //! | Manifest | `replay u8` (0/1), `0u8`, `len u16` (= ⌈n/8⌉), a bitmap of the robots seen (bit `r % 8` of byte `r / 8`; no bit at or past n), then for each robot seen, in order, the digests ([`super::block_digest`], 16 bytes each) of its realized and its resource-realized block as the world read them from the robot's own stream |
 //! | Roster | `len u16` (= n + 1), `0u16`, `0u32`, then `len` publisher ids `[u8; 16]` (`u128`): the world's block publisher, then robot 0's to robot n − 1's as the world admitted them; zero: none admitted |
 
@@ -107,6 +107,8 @@ pub struct Hello {
     pub pid: u32,
     /// Zero.
     pub reserved: u32,
+    /// When the robot sent this Hello, on its clock (ns): the world echoes it in Start.
+    pub sent_ns: u64,
     /// The id of the robot's block publisher (little-endian `u128`; zero where the
     /// transport has none): the world admits this port, and no other, for the robot.
     pub publisher: [u8; 16],
@@ -126,8 +128,64 @@ pub struct Start<S> {
     /// (a Start answering an earlier Hello, or a second answer to the same one, may
     /// arrive while it says Hello again).
     pub nonce: u64,
+    /// The timestamps of the exchange, for the robot's clock offset.
+    pub clock: Handshake,
     /// The robot's state.
     pub state: S,
+}
+
+/// The timestamps of a Hello and the Start answering it: the robot's clock when it sent
+/// the Hello (echoed by the world), and the world's when it received the Hello and sent
+/// the Start. With the robot's clock when the Start arrived, they give an NTP-style
+/// estimate of the offset between the two clocks ([`Handshake::estimate`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Handshake {
+    /// The Hello's `sent_ns` (robot's clock).
+    pub hello_sent_ns: u64,
+    /// When the world received the Hello (world's clock).
+    pub hello_received_ns: u64,
+    /// When the world sent the Start (world's clock).
+    pub sent_ns: u64,
+}
+
+impl Handshake {
+    /// The estimate of the world's clock minus the robot's from this exchange, the Start
+    /// having arrived at `received_ns` on the robot's clock: the mean of the two one-way
+    /// differences, `((t1 − t0) + (t2 − t3)) / 2`, exact when the two ways take equal
+    /// time, and off by at most half the round trip `(t3 − t0) − (t2 − t1)` otherwise.
+    pub fn estimate(&self, received_ns: u64) -> ClockEstimate {
+        let (t0, t1, t2, t3) = (
+            i128::from(self.hello_sent_ns),
+            i128::from(self.hello_received_ns),
+            i128::from(self.sent_ns),
+            i128::from(received_ns),
+        );
+        let offset = ((t1 - t0) + (t2 - t3)).div_euclid(2);
+        let round_trip = (t3 - t0) - (t2 - t1);
+        ClockEstimate {
+            offset_ns: offset.clamp(i128::from(i64::MIN), i128::from(i64::MAX)) as i64,
+            round_trip_ns: round_trip.clamp(0, i128::from(u64::MAX)) as u64,
+        }
+    }
+}
+
+/// A robot's estimate of its clock offset, from its handshake (its Ready).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Pod, Zeroable, serde::Serialize)]
+pub struct ClockEstimate {
+    /// The world's clock minus the robot's (ns): a robot's reading `t` is `t +
+    /// offset_ns` on the world's clock.
+    pub offset_ns: i64,
+    /// The handshake's round trip less the world's time between the two messages (ns):
+    /// the estimate is off by at most half of it.
+    pub round_trip_ns: u64,
+}
+
+impl ClockEstimate {
+    /// The robot's reading `t` on the world's clock.
+    pub fn to_world(&self, t: u64) -> u64 {
+        t.saturating_add_signed(self.offset_ns)
+    }
 }
 
 /// A round begins.
@@ -225,8 +283,8 @@ pub enum Body<T: Testbed> {
     },
     /// See [`Kind::Bye`].
     Bye(Report),
-    /// See [`Kind::Ready`].
-    Ready,
+    /// See [`Kind::Ready`]: with the robot's clock offset.
+    Ready(ClockEstimate),
     /// See [`Kind::Manifest`].
     Manifest(Manifest),
     /// See [`Kind::Roster`].
@@ -279,6 +337,9 @@ fn zero(v: &[u8], what: &'static str) -> Result<(), ControlError> {
     }
 }
 
+/// Bytes of a Start before the state.
+const START_FIXED: usize = 36;
+
 /// Encode a testbed value after a placeholder length at `len_at` (a `u16`).
 fn put_value<C, V: Codec<C>>(out: &mut Vec<u8>, len_at: usize, v: &V) {
     let start = out.len();
@@ -310,7 +371,7 @@ impl<T: Testbed> Body<T> {
             Self::RoundDone(_) => Kind::RoundDone,
             Self::Shutdown { .. } => Kind::Shutdown,
             Self::Bye(_) => Kind::Bye,
-            Self::Ready => Kind::Ready,
+            Self::Ready(_) => Kind::Ready,
             Self::Manifest(_) => Kind::Manifest,
             Self::Roster(_) => Kind::Roster,
         }
@@ -320,7 +381,7 @@ impl<T: Testbed> Body<T> {
     pub fn max_len(team: usize) -> usize {
         let fixed = [
             std::mem::size_of::<Hello>(),
-            12 + T::State::MAX_LEN,
+            START_FIXED + T::State::MAX_LEN,
             8 + T::State::MAX_LEN + 2 * team,
             8 + T::Action::MAX_LEN,
             16 + T::Obs::MAX_LEN,
@@ -340,7 +401,14 @@ impl<T: Testbed> Body<T> {
             Self::Start(s) => {
                 let at = out.len() + 2;
                 out.extend_from_slice(&[u8::from(s.rejoin), 0, 0, 0]);
-                out.extend_from_slice(&s.nonce.to_le_bytes());
+                for v in [
+                    s.nonce,
+                    s.clock.hello_sent_ns,
+                    s.clock.hello_received_ns,
+                    s.clock.sent_ns,
+                ] {
+                    out.extend_from_slice(&v.to_le_bytes());
+                }
                 put_value(out, at, &s.state);
             }
             Self::RoundStart(r) => {
@@ -369,7 +437,7 @@ impl<T: Testbed> Body<T> {
             Self::RoundDone(d) => out.extend_from_slice(bytemuck::bytes_of(d)),
             Self::Shutdown { last } => out.extend_from_slice(&[u8::from(*last), 0, 0, 0, 0, 0, 0, 0]),
             Self::Bye(r) => out.extend_from_slice(bytemuck::bytes_of(r)),
-            Self::Ready => {}
+            Self::Ready(c) => out.extend_from_slice(bytemuck::bytes_of(c)),
             Self::Manifest(m) => {
                 let bytes = m.seen.len().div_ceil(8);
                 out.extend_from_slice(&[u8::from(m.replay), 0]);
@@ -404,15 +472,21 @@ impl<T: Testbed> Body<T> {
                 Self::Hello(h)
             }
             Kind::Start => {
-                at_least(b, 12)?;
+                at_least(b, START_FIXED)?;
                 let rejoin = flag(b[0], "Start rejoin flag")?;
                 zero(&b[1..2], "Start padding")?;
                 let len = usize::from(u16_at(b, 2));
-                exact(b, 12 + len)?;
+                exact(b, START_FIXED + len)?;
+                let u64_at = |at: usize| u64::from_le_bytes(b[at..at + 8].try_into().expect("8 bytes"));
                 Self::Start(Start {
                     rejoin,
-                    nonce: u64::from_le_bytes(b[4..12].try_into().expect("8 bytes")),
-                    state: get_value(cfg, &b[12..], len)?,
+                    nonce: u64_at(4),
+                    clock: Handshake {
+                        hello_sent_ns: u64_at(12),
+                        hello_received_ns: u64_at(20),
+                        sent_ns: u64_at(28),
+                    },
+                    state: get_value(cfg, &b[START_FIXED..], len)?,
                 })
             }
             Kind::RoundStart => Self::RoundStart(decode_round_start::<T>(cfg, team, b)?),
@@ -457,8 +531,8 @@ impl<T: Testbed> Body<T> {
                 Self::Bye(bytemuck::pod_read_unaligned(b))
             }
             Kind::Ready => {
-                exact(b, 0)?;
-                Self::Ready
+                exact(b, std::mem::size_of::<ClockEstimate>())?;
+                Self::Ready(bytemuck::pod_read_unaligned(b))
             }
             Kind::Manifest => Self::Manifest(decode_manifest(team, b)?),
             Kind::Roster => {

@@ -23,7 +23,9 @@
 
 mod body;
 
-pub use body::{Body, Hello, Manifest, Report, RobotCounters, Roster, RoundDone, RoundStart, Start, Step};
+pub use body::{
+    Body, ClockEstimate, Handshake, Hello, Manifest, Report, RobotCounters, Roster, RoundDone, RoundStart, Start, Step,
+};
 
 use bytemuck::{Pod, Zeroable};
 use thiserror::Error;
@@ -33,7 +35,7 @@ use crate::testbed::CodecError;
 /// The magic of a control message.
 pub const CONTROL_MAGIC: [u8; 4] = *b"FAIC";
 /// The control protocol version.
-pub const CONTROL_VERSION: u16 = 5;
+pub const CONTROL_VERSION: u16 = 6;
 /// Length of the header.
 pub const HEADER_LEN: usize = 16;
 
@@ -177,10 +179,21 @@ impl ControlError {
     }
 }
 
-/// Now on the host's monotonic clock, in nanoseconds (comparable across processes).
+/// Now on the host's monotonic clock, in nanoseconds (comparable across processes on
+/// one host), plus this process's skew ([`set_clock_skew`], zero unless a test set one).
 pub fn monotonic_ns() -> u64 {
     let ts = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+    let now = ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64;
+    now.saturating_add_signed(CLOCK_SKEW.load(std::sync::atomic::Ordering::Relaxed))
+}
+
+static CLOCK_SKEW: std::sync::atomic::AtomicI64 = std::sync::atomic::AtomicI64::new(0);
+
+/// Shift every later [`monotonic_ns`] reading of this process by `ns`: a clock that
+/// differs from the host's, as a robot on another host has (for testing the handshake's
+/// clock offset estimate; a robot sets it from `FEDAIF_TEST_CLOCK_SKEW`).
+pub fn set_clock_skew(ns: i64) {
+    CLOCK_SKEW.store(ns, std::sync::atomic::Ordering::Relaxed);
 }
 
 /// Bytes of a [`Digest`].

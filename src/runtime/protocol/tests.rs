@@ -26,6 +26,7 @@ fn samples() -> Vec<M> {
                 fingerprint: 9,
                 pid: 42,
                 reserved: 0,
+                sent_ns: 0x1122_3344_5566_7788,
                 publisher: [0; 16],
                 mac: [5; 32],
             }),
@@ -37,6 +38,11 @@ fn samples() -> Vec<M> {
             Body::Start(Start {
                 rejoin: true,
                 nonce: 0x0102_0304_0506_0708,
+                clock: Handshake {
+                    hello_sent_ns: 11,
+                    hello_received_ns: u64::MAX,
+                    sent_ns: 1 << 63,
+                },
                 state: (0, 6),
             }),
         ),
@@ -91,7 +97,15 @@ fn samples() -> Vec<M> {
                 ..Default::default()
             }),
         ),
-        M::new(0, 3, 0, Body::Ready),
+        M::new(
+            0,
+            3,
+            0,
+            Body::Ready(ClockEstimate {
+                offset_ns: -5_000_000_000,
+                round_trip_ns: 123_456,
+            }),
+        ),
         M::new(
             2,
             3,
@@ -222,5 +236,72 @@ proptest! {
         if let Ok(m) = M::decode(&cfg(), 3, &b) {
             prop_assert_eq!(m.to_bytes(), b);
         }
+    }
+}
+
+mod clock {
+    use super::super::Handshake;
+    use proptest::prelude::*;
+
+    /// One exchange: the world's clock is the robot's plus `offset`; the Hello takes `up`
+    /// ns, the world holds it `held` ns, the Start takes `down` ns.
+    fn exchange(t0: u64, offset: i64, up: u64, held: u64, down: u64) -> (Handshake, u64) {
+        let t1 = (t0 + up).saturating_add_signed(offset);
+        let t2 = t1 + held;
+        let t3 = (t2 + down).saturating_add_signed(-offset);
+        (
+            Handshake {
+                hello_sent_ns: t0,
+                hello_received_ns: t1,
+                sent_ns: t2,
+            },
+            t3,
+        )
+    }
+
+    proptest! {
+        /// The estimate is off by exactly half the difference of the two ways (rounded
+        /// down), so by at most half the round trip, which it reports exactly; equal ways
+        /// give the offset itself.
+        #[test]
+        fn the_offset_is_within_half_the_round_trip(
+            t0 in 1u64 << 40..1u64 << 50,
+            offset in -(1i64 << 38)..(1i64 << 38),
+            up in 0u64..1 << 30,
+            held in 0u64..1 << 30,
+            down in 0u64..1 << 30,
+        ) {
+            let (h, t3) = exchange(t0, offset, up, held, down);
+            let e = h.estimate(t3);
+            prop_assert_eq!(e.round_trip_ns, up + down);
+            let error = i128::from(e.offset_ns) - i128::from(offset);
+            prop_assert_eq!(error, (i128::from(up) - i128::from(down)).div_euclid(2));
+            prop_assert!(error.unsigned_abs() <= u128::from(e.round_trip_ns / 2 + 1));
+            let (h, t3) = exchange(t0, offset, up, held, up);
+            prop_assert_eq!(h.estimate(t3).offset_ns, offset);
+            // A reading of the robot's clock lands on the world's.
+            let r = t0 + up;
+            prop_assert_eq!(i128::from(e.to_world(r)), i128::from(r) + i128::from(e.offset_ns));
+        }
+    }
+
+    /// A Start that seems to come before its Hello (clocks stepped, or forged
+    /// timestamps) gives a round trip of zero, not a wrapped one.
+    #[test]
+    fn impossible_timestamps_saturate() {
+        let h = Handshake {
+            hello_sent_ns: 1_000,
+            hello_received_ns: 5_000,
+            sent_ns: 9_000,
+        };
+        let e = h.estimate(2_000);
+        assert_eq!(e.round_trip_ns, 0);
+        assert_eq!(e.offset_ns, 5_500);
+        let far = Handshake {
+            hello_sent_ns: 0,
+            hello_received_ns: u64::MAX,
+            sent_ns: u64::MAX,
+        };
+        assert_eq!(far.estimate(0).offset_ns, i64::MAX);
     }
 }

@@ -227,13 +227,15 @@ impl<T: Testbed> Robot<'_, T> {
             fingerprint: self.spec.fingerprint(),
             pid: std::process::id(),
             reserved: 0,
+            sent_ns: 0,
             publisher: t.block_publisher().unwrap_or(0).to_le_bytes(),
             mac: [0; 32],
         };
-        self.spec.secret().sign_hello(id, &mut hello);
-        let hello = Message::<T>::new(id, team, 0, Body::Hello(hello));
-        let (round, start_rejoin) = loop {
-            match send_ctl(t, &hello) {
+        let (round, start_rejoin, clock) = loop {
+            // Each Hello carries its own send time, which the world's Start echoes.
+            hello.sent_ns = monotonic_ns();
+            self.spec.secret().sign_hello(id, &mut hello);
+            match send_ctl(t, &Message::<T>::new(id, team, 0, Body::Hello(hello))) {
                 // A world that is still opening its services (a large team takes seconds)
                 // reads nothing yet: go on saying Hello until the start-up timeout.
                 Err(TransportError::Stalled { .. }) => {}
@@ -241,6 +243,7 @@ impl<T: Testbed> Robot<'_, T> {
             }
             let inbox = &mut self.inbox;
             t.poll_from(Duration::from_millis(20), &mut |tp, o, b| inbox.take(tp, o, b))?;
+            let received_ns = monotonic_ns();
             // Only the answer to this Hello: a Start of an earlier one (the world answers
             // every Hello it hears) would admit the robot at a round the world has left.
             let mine = |c: &Message<T>| matches!(&c.body, Body::Start(s) if s.nonce == nonce);
@@ -252,7 +255,7 @@ impl<T: Testbed> Robot<'_, T> {
                 let Body::Start(start) = s.body else {
                     unreachable!("kind checked")
                 };
-                break (s.round, start.rejoin);
+                break (s.round, start.rejoin, start.clock.estimate(received_ns));
             }
             if started.elapsed() > self.spec.startup_timeout() {
                 return Err(RuntimeError::Timeout {
@@ -278,7 +281,7 @@ impl<T: Testbed> Robot<'_, T> {
         }
         self.begin_episode(episode, round);
         self.inbox.joined = true;
-        send_ctl(t, &Message::<T>::new(id, team, round, Body::Ready))?;
+        send_ctl(t, &Message::<T>::new(id, team, round, Body::Ready(clock)))?;
         Ok(())
     }
 

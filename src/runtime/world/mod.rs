@@ -20,12 +20,12 @@ mod report;
 mod server;
 mod watch;
 
-pub use report::{EpisodeReport, Histograms, KindStats, Resilience, Sample, WorldReport, resilience_summary};
+pub use report::{Clocks, EpisodeReport, Histograms, KindStats, Resilience, Sample, WorldReport, resilience_summary};
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
 
-use super::protocol::{Body, Kind, Message, Start, id_digest};
+use super::protocol::{Body, Handshake, Kind, Message, Start, id_digest, monotonic_ns};
 use super::spec::Phase;
 use super::{RuntimeError, TeamSpec};
 use crate::family::ConjugateFamily;
@@ -79,16 +79,31 @@ fn end_round<T: Testbed>(r: &mut Remote<'_, '_, T>, info: &RoundInfo) -> Result<
     }
     // Latencies of complete rounds only (a robot that died took its timestamps with it).
     let coordinated = matches!(sv.spec.arm().planning, crate::experiment::Planning::Coordinated(_));
+    // A robot's reading on the world's clock (as it is when every process reads one).
+    let on_world = |i: usize, t: u64| match sv.clocks {
+        Clocks::Shared => Some(t),
+        Clocks::Estimated => sv.members[i].clock.map(|c| c.to_world(t)),
+    };
     if coordinated && info.order.iter().all(|i| reports.contains_key(&(*i as u16))) {
-        let sends: Vec<u64> = info.order.iter().map(|i| reports[&(*i as u16)].t_send_ns).collect();
-        if let Some(&last) = sends.last() {
-            sv.w.hist
-                .commitment
-                .saturating_record(last.saturating_sub(r.round_start));
-        }
-        for k in 1..info.order.len() {
-            let recv = reports[&(info.order[k] as u16)].t_recv_ns;
-            sv.w.hist.hop.saturating_record(recv.saturating_sub(sends[k - 1]));
+        let sends: Option<Vec<u64>> = info
+            .order
+            .iter()
+            .map(|&i| on_world(i, reports[&(i as u16)].t_send_ns))
+            .collect();
+        let recvs: Option<Vec<u64>> = info
+            .order
+            .iter()
+            .map(|&i| on_world(i, reports[&(i as u16)].t_recv_ns))
+            .collect();
+        if let (Some(sends), Some(recvs)) = (sends, recvs) {
+            if let Some(&last) = sends.last() {
+                sv.w.hist
+                    .commitment
+                    .saturating_record(last.saturating_sub(r.round_start));
+            }
+            for k in 1..info.order.len() {
+                sv.w.hist.hop.saturating_record(recvs[k].saturating_sub(sends[k - 1]));
+            }
         }
     }
     for d in reports.values() {
@@ -122,6 +137,7 @@ fn handshake<T: Testbed>(
         sv.pump(t, Duration::from_millis(20))?;
         for r in 0..team {
             while let Some(msg) = sv.w.pop(Kind::Hello, r, None, &|_| true) {
+                let hello_received_ns = monotonic_ns();
                 let Body::Hello(hello) = msg.body else {
                     unreachable!("kind checked")
                 };
@@ -146,6 +162,11 @@ fn handshake<T: Testbed>(
                         Body::Start(Start {
                             rejoin: false,
                             nonce: hello.nonce,
+                            clock: Handshake {
+                                hello_sent_ns: hello.sent_ns,
+                                hello_received_ns,
+                                sent_ns: monotonic_ns(),
+                            },
                             state,
                         }),
                     ),
@@ -153,9 +174,13 @@ fn handshake<T: Testbed>(
                 sv.members[usize::from(r)].nonce = hello.nonce;
                 sv.members[usize::from(r)].pid = hello.pid;
             }
-            if sv.w.pop(Kind::Ready, r, None, &|_| true).is_some() {
+            if let Some(msg) = sv.w.pop(Kind::Ready, r, None, &|_| true) {
                 ready.insert(r);
-                sv.members[usize::from(r)].alive = true;
+                let m = &mut sv.members[usize::from(r)];
+                m.alive = true;
+                if let Body::Ready(clock) = msg.body {
+                    m.clock = Some(clock);
+                }
             }
         }
     }
@@ -202,8 +227,20 @@ pub fn run_world_watched<T: Testbed>(
     stop_after: Option<Duration>,
     progress: &mut dyn FnMut(Progress),
 ) -> Result<WorldReport, RuntimeError> {
+    run_world_clocked(t, spec, stop_after, Clocks::Shared, progress)
+}
+
+/// [`run_world_watched`], reading the commitment phase and hop on `clocks`.
+pub fn run_world_clocked<T: Testbed>(
+    t: &mut dyn super::Transport,
+    spec: &TeamSpec<T>,
+    stop_after: Option<Duration>,
+    clocks: Clocks,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<WorldReport, RuntimeError> {
     let n = spec.robots();
     let mut sv = Server {
+        clocks,
         spec,
         w: Watch::new(spec.config(), spec.team()),
         members: vec![Member::default(); n],
@@ -288,6 +325,8 @@ pub fn run_world_watched<T: Testbed>(
         resilience: res,
         interrupted,
         timeline,
+        clocks,
+        offsets: sv.members.iter().map(|m| m.clock).collect(),
     })
 }
 

@@ -47,6 +47,20 @@ impl Histograms {
     }
 }
 
+/// Whose clock the commitment phase and hop are read on. They subtract a robot's
+/// reading from the world's or another robot's: on one host every process reads the same
+/// CLOCK_MONOTONIC; across hosts each robot's readings are put on the world's clock by
+/// the offset its handshake estimated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Clocks {
+    /// Every process reads one clock (one host): readings compare as they are.
+    #[default]
+    Shared,
+    /// Each robot's readings shifted by its handshake's estimate of the world's clock
+    /// minus its own (off by at most half that handshake's round trip).
+    Estimated,
+}
+
 /// One episode as the world saw it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EpisodeReport {
@@ -107,6 +121,10 @@ pub struct WorldReport {
     pub interrupted: bool,
     /// The run's course, one sample after each episode (faults and repairs over time).
     pub timeline: Vec<Sample>,
+    /// Whose clock the commitment phase and hop were read on.
+    pub clocks: Clocks,
+    /// Each robot's clock offset from its latest handshake (`None`: it never finished one).
+    pub offsets: Vec<Option<super::super::protocol::ClockEstimate>>,
 }
 
 /// Where a run stood after an episode: cumulative counts since the handshake.

@@ -7,7 +7,8 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use super::super::protocol::{
-    Body, Hello, Kind, Manifest, Message, RobotCounters, Roster, RoundStart, Start, Step, monotonic_ns,
+    Body, ClockEstimate, Handshake, Hello, Kind, Manifest, Message, RobotCounters, Roster, RoundStart, Start, Step,
+    monotonic_ns,
 };
 use super::super::spec::Phase;
 use super::super::trace;
@@ -35,10 +36,17 @@ pub(super) struct Member {
     /// Counters last reported by the current process, and the sum over earlier ones.
     pub current: RobotCounters,
     pub earlier: RobotCounters,
+    /// The waiting process's Hello: its send time (robot's clock) and when the world
+    /// received it (world's clock), echoed in its Start.
+    pub pending_hello: (u64, u64),
+    /// The latest process's clock offset from its handshake (its Ready).
+    pub clock: Option<ClockEstimate>,
 }
 
 pub(super) struct Server<'s, T: Testbed> {
     pub spec: &'s TeamSpec<T>,
+    /// Whose clock the commitment phase and hop are read on.
+    pub clocks: super::Clocks,
     pub w: Watch<T>,
     pub members: Vec<Member>,
     /// Per requester and (sender, round): how often it has asked; the world answers
@@ -143,6 +151,7 @@ impl<T: Testbed> Server<'_, T> {
         }
         for r in 0..self.team() {
             while let Some(msg) = self.w.pop(Kind::Hello, r, None, &|_| true) {
+                let received_ns = monotonic_ns();
                 let Body::Hello(hello) = msg.body else {
                     unreachable!("kind checked")
                 };
@@ -163,6 +172,7 @@ impl<T: Testbed> Server<'_, T> {
                 self.admit_publisher(r, &hello);
                 let m = &mut self.members[usize::from(r)];
                 (m.pending, m.pending_pid) = (Some(hello.nonce), hello.pid);
+                m.pending_hello = (hello.sent_ns, received_ns);
             }
         }
         let requests = std::mem::take(&mut self.w.requests);
@@ -301,6 +311,11 @@ impl<T: Testbed> Server<'_, T> {
                     Body::Start(Start {
                         rejoin: true,
                         nonce,
+                        clock: Handshake {
+                            hello_sent_ns: self.members[usize::from(r)].pending_hello.0,
+                            hello_received_ns: self.members[usize::from(r)].pending_hello.1,
+                            sent_ns: monotonic_ns(),
+                        },
                         state,
                     }),
                 ),
@@ -316,7 +331,10 @@ impl<T: Testbed> Server<'_, T> {
             // round start.
             let deadline = Instant::now() + self.spec.timeout(Phase::Repair) / 2;
             let ready = loop {
-                if self.w.pop(Kind::Ready, r, Some(round), &|_| true).is_some() {
+                if let Some(msg) = self.w.pop(Kind::Ready, r, Some(round), &|_| true) {
+                    if let Body::Ready(clock) = msg.body {
+                        self.members[usize::from(r)].clock = Some(clock);
+                    }
                     break true;
                 }
                 if Instant::now() >= deadline || self.members[usize::from(r)].pending != Some(nonce) {

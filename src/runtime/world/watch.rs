@@ -296,6 +296,7 @@ mod tests {
             fingerprint: 1,
             pid: 2,
             reserved: 0,
+            sent_ns: 0,
             publisher: [0; 16],
             mac: [0; 32],
         };
