@@ -173,6 +173,8 @@ fn child(role: &str, json: &str) -> Result<()> {
         #[cfg(feature = "zenoh")]
         "hop-zenoh" => ipc::zhop::run(serde_json::from_str(json)?),
         "chain" => ipc::chain::robot(serde_json::from_str(json)?),
+        #[cfg(feature = "zenoh")]
+        "chain-world" => ipc::chain::world(serde_json::from_str(json)?),
         "bw" => ipc::bw::run(serde_json::from_str(json)?),
         "cpu" => ipc::cpu::run(serde_json::from_str(json)?),
         other => bail!("unknown role {other}"),
@@ -312,32 +314,47 @@ fn hop_all(plan: &Plan, dir: &Path, sizes: &[Size], report: &mut Report) -> Resu
 
 fn chain_all(plan: &Plan, dir: &Path, report: &mut Report) -> Result<()> {
     for &n in &plan.chain_ns {
-        report.chains.push(chain_of(plan, dir, n, None)?);
+        report.chains.push(chain_of(plan, dir, n, None, false)?);
+    }
+    // With the feature: the same chains over fedaif's Zenoh transport on loopback TCP,
+    // the blocks passing through a world process as in a team.
+    if cfg!(feature = "zenoh") {
+        for &n in &plan.chain_ns {
+            report.zenoh_chains.push(chain_of(plan, dir, n, None, true)?);
+        }
     }
     Ok(())
 }
 
 /// One commitment chain of `n` robot processes waiting as `wait` says.
-fn chain_of(plan: &Plan, dir: &Path, n: usize, wait: Option<Duration>) -> Result<Chain> {
+fn chain_of(plan: &Plan, dir: &Path, n: usize, wait: Option<Duration>, zenoh: bool) -> Result<Chain> {
     let entries = common::sizes()[1].entries; // the 64 B block
     let run = run_id("c");
     let mut g = Group::new();
     let outs: Vec<PathBuf> = (0..n).map(|i| dir.join(format!("{run}-{i}.json"))).collect();
+    let endpoint = zenoh.then(|| {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .map_or(0, |a| a.port());
+        format!("tcp/127.0.0.1:{port}")
+    });
+    let params = |id: usize| ChainParams {
+        run: run.clone(),
+        n,
+        id,
+        warmup: plan.chain_warmup,
+        rounds: plan.chain_rounds,
+        max_secs: plan.chain_max_secs,
+        entries,
+        out: outs.get(id).cloned().unwrap_or_default(),
+        wait,
+        zenoh: endpoint.clone(),
+    };
+    if zenoh {
+        g.spawn("chain-world", &params(n))?;
+    }
     for id in (0..n).rev() {
-        g.spawn(
-            "chain",
-            &ChainParams {
-                run: run.clone(),
-                n,
-                id,
-                warmup: plan.chain_warmup,
-                rounds: plan.chain_rounds,
-                max_secs: plan.chain_max_secs,
-                entries,
-                out: outs[id].clone(),
-                wait,
-            },
-        )?;
+        g.spawn("chain", &params(id))?;
     }
     g.wait(limit(plan, plan.chain_max_secs))
         .with_context(|| format!("commitment chain, n = {n}"))?;
@@ -369,7 +386,7 @@ fn modes_all(plan: &Plan, dir: &Path, report: &mut Report) -> Result<()> {
     ];
     for &n in &plan.mode_ns {
         for (mode, wait, args) in modes {
-            let chain = chain_of(plan, dir, n, wait)?;
+            let chain = chain_of(plan, dir, n, wait, false)?;
             let team = team_latency(plan, dir, n, args).with_context(|| format!("RockSample team, n = {n}, {mode}"))?;
             report.modes.push(Mode { mode, chain, team });
         }
@@ -418,11 +435,40 @@ fn team_latency(plan: &Plan, dir: &Path, n: usize, args: &[&str]) -> Result<serd
 }
 
 fn bandwidth_all(plan: &Plan, dir: &Path, sizes: &[Size], report: &mut Report) -> Result<()> {
-    for raw in [false, true] {
+    // (raw, over Zenoh): with the feature, fedaif's Zenoh transport too, through a world.
+    let variants: &[(bool, bool)] = if cfg!(feature = "zenoh") {
+        &[(false, false), (true, false), (false, true)]
+    } else {
+        &[(false, false), (true, false)]
+    };
+    for &(raw, zenoh) in variants {
         for &n in &plan.bw_ns {
             let run = run_id("b");
             let mut g = Group::new();
             let outs: Vec<PathBuf> = (0..=n).map(|i| dir.join(format!("{run}-{i}.json"))).collect();
+            let endpoint = zenoh.then(|| {
+                let port = std::net::TcpListener::bind("127.0.0.1:0")
+                    .and_then(|l| l.local_addr())
+                    .map_or(0, |a| a.port());
+                format!("tcp/127.0.0.1:{port}")
+            });
+            if zenoh {
+                g.spawn(
+                    "chain-world",
+                    &ChainParams {
+                        run: run.clone(),
+                        n: n + 1,
+                        id: n + 1,
+                        warmup: 0,
+                        rounds: 0,
+                        max_secs: 0.0,
+                        entries: 1,
+                        out: PathBuf::new(),
+                        wait: None,
+                        zenoh: endpoint.clone(),
+                    },
+                )?;
+            }
             for id in (0..=n).rev() {
                 // n = 1: publisher and subscriber on their own cores; n = 3: the scheduler's.
                 g.spawn_on(
@@ -436,18 +482,23 @@ fn bandwidth_all(plan: &Plan, dir: &Path, sizes: &[Size], report: &mut Report) -
                         wire: sizes.iter().map(|s| s.wire).collect(),
                         secs: plan.bw_secs,
                         out: outs[id].clone(),
+                        zenoh: endpoint.clone(),
                     },
                     Some(id.min(1)).filter(|_| n == 1),
                 )?;
             }
             g.wait(limit(plan, plan.bw_secs * sizes.len() as f64))
-                .with_context(|| format!("bandwidth, raw = {raw}, n = {n}"))?;
+                .with_context(|| format!("bandwidth, raw = {raw}, Zenoh = {zenoh}, n = {n}"))?;
             let subs: Vec<BwResult> = outs[1..]
                 .iter()
                 .map(|o| common::read_result(o))
                 .collect::<Result<_>>()?;
             report.bandwidth.push(Bandwidth {
-                variant: if raw { "raw iceoryx2" } else { "fedaif" },
+                variant: match (raw, zenoh) {
+                    (true, _) => "raw iceoryx2",
+                    (false, true) => ipc::report::ZENOH,
+                    (false, false) => "fedaif",
+                },
                 n,
                 subs,
             });

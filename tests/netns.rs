@@ -764,6 +764,10 @@ fn clean_team(lab: &mut Lab) {
         note.contains("offset its handshake estimated") && note.contains("clock offsets (world − robot"),
         "the world's report puts the robots' readings on its clock by estimated offsets: {note}"
     );
+    // One clock under every namespace: the estimates say how far off a correction is.
+    if let Some(line) = note.lines().find(|l| l.contains("clock offsets (world − robot")) {
+        println!("clean: {}", line.trim());
+    }
     println!(
         "clean: a strict team of {ROBOTS} robots completed 2 episodes across {} namespaces in {:.1} s \
          (world at {}), equal to the in-process run bit for bit",

@@ -35,6 +35,10 @@ pub struct BwParams {
     pub wire: Vec<usize>,
     pub secs: f64,
     pub out: PathBuf,
+    /// Over fedaif's Zenoh transport instead (cargo feature `zenoh`): the endpoint of the
+    /// world process through which the blocks pass, as in a team.
+    #[serde(default)]
+    pub zenoh: Option<String>,
 }
 
 /// What one subscriber saw of one payload size.
@@ -75,9 +79,38 @@ pub fn run(p: BwParams) -> Result<()> {
     if p.raw { raw(p) } else { fedaif(p) }
 }
 
+/// A robot's Zenoh endpoint for the bandwidth run, connected to the world (the publisher
+/// gives the others a second to connect).
+fn open_zenoh(p: &BwParams, team: usize, endpoint: &str) -> Result<Box<dyn Transport>> {
+    #[cfg(feature = "zenoh")]
+    {
+        use fedaif::runtime::zenoh::{Zenoh, ZenohOptions};
+        let options = ZenohOptions {
+            endpoint: Some(endpoint.to_string()),
+            ..ZenohOptions::loopback(SETUP)
+        };
+        let t = Zenoh::open(&p.run, fedaif::runtime::iox2::Role::Robot(p.id), team, &options)?;
+        if p.id == 0 {
+            std::thread::sleep(Duration::from_secs(1));
+        }
+        Ok(Box::new(t))
+    }
+    #[cfg(not(feature = "zenoh"))]
+    {
+        let _ = (p, team);
+        bail!("bandwidth over Zenoh ({endpoint}): this bench was built without the feature zenoh")
+    }
+}
+
 fn fedaif(p: BwParams) -> Result<()> {
     let team = p.n + 1;
-    let mut t = fedaif_open(&p.run, p.id, team, team, None)?;
+    // iceoryx2 (once every subscriber is there), or Zenoh.
+    let mut iox = None;
+    let mut zenoh = None;
+    let t: &mut dyn Transport = match &p.zenoh {
+        None => iox.insert(fedaif_open(&p.run, p.id, team, team, None)?),
+        Some(e) => &mut **zenoh.insert(open_zenoh(&p, team, e)?),
+    };
     if p.id == 0 {
         for (k, &count) in p.entries.iter().enumerate() {
             let (idx, val) = entries(count);
@@ -104,7 +137,11 @@ fn fedaif(p: BwParams) -> Result<()> {
                 .map(drop)
                 .map_err(|e| TransportError::Encode(Box::new(e)))
         })?;
-        fedaif_linger(&mut t, 1);
+        match iox.as_mut() {
+            Some(iox) => fedaif_linger(iox, 1),
+            // Zenoh has no subscriber count: a moment for the stop to leave.
+            None => std::thread::sleep(Duration::from_millis(500)),
+        }
         common::write_result(&p.out, &BwResult::default())
     } else {
         let mut phases = vec![Phase::default(); p.entries.len()];

@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 use super::common::{self, STOP, entries, now_ns};
 use super::hop::{fedaif_linger, fedaif_open, fedaif_recv, fedaif_send, fedaif_send_to};
 use fedaif::runtime::Addressee;
+use fedaif::runtime::iox2::Iox2;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ChainParams {
@@ -29,6 +30,10 @@ pub struct ChainParams {
     /// How the robots wait ([`fedaif::runtime::iox2::Iox2::set_spin`]); `None`: blocking.
     #[serde(default)]
     pub wait: Option<Duration>,
+    /// Over fedaif's Zenoh transport instead (cargo feature `zenoh`): the endpoint of
+    /// the world process ([`world`]) through which the robots' blocks pass, as in a team.
+    #[serde(default)]
+    pub zenoh: Option<String>,
 }
 
 /// Per measured round: robot 0's publish time, or robot i's receipt of i − 1's block (ns).
@@ -37,8 +42,77 @@ pub struct ChainResult {
     pub t_ns: Vec<u64>,
 }
 
+/// Over Zenoh: the world's endpoint, which routes the robots' blocks (the default star
+/// of a team), until robot 0 says stop or nothing has come for a minute.
+#[cfg(feature = "zenoh")]
+pub fn world(p: ChainParams) -> Result<()> {
+    use fedaif::runtime::iox2::Role;
+    let mut t = zenoh_open(&p, Role::World)?;
+    let idle = Duration::from_secs(60);
+    while fedaif_recv(&mut t, Instant::now() + idle, &|s, r| s == 0 && r == STOP)?.is_some_and(|(_, r, _)| r != STOP) {}
+    // Let the stop reach every robot before the world's session closes.
+    let _ = fedaif_recv(&mut t, Instant::now() + Duration::from_millis(500), &|_, _| false);
+    Ok(())
+}
+
+#[cfg(feature = "zenoh")]
+fn zenoh_open(p: &ChainParams, role: fedaif::runtime::iox2::Role) -> Result<fedaif::runtime::zenoh::Zenoh> {
+    use fedaif::runtime::zenoh::{Zenoh, ZenohOptions};
+    let options = ZenohOptions {
+        endpoint: p.zenoh.clone(),
+        ..ZenohOptions::loopback(super::hop::SETUP)
+    };
+    let mut t = Zenoh::open(&p.run, role, p.n, &options)?;
+    t.set_spin(p.wait);
+    Ok(t)
+}
+
+/// A robot's endpoint: fedaif's iceoryx2 transport, or its Zenoh one (connected to the
+/// world's).
+enum End {
+    Iox(Box<Iox2>),
+    #[cfg(feature = "zenoh")]
+    Zenoh(Box<fedaif::runtime::zenoh::Zenoh>),
+}
+
+impl End {
+    fn open(p: &ChainParams) -> Result<Self> {
+        if p.zenoh.is_none() {
+            return Ok(Self::Iox(Box::new(fedaif_open(&p.run, p.id, p.n, p.n, p.wait)?)));
+        }
+        #[cfg(feature = "zenoh")]
+        return Ok(Self::Zenoh(Box::new(zenoh_open(
+            p,
+            fedaif::runtime::iox2::Role::Robot(p.id),
+        )?)));
+        #[cfg(not(feature = "zenoh"))]
+        bail!("chain over Zenoh: this bench was built without the feature zenoh")
+    }
+
+    fn transport(&mut self) -> &mut dyn fedaif::runtime::Transport {
+        match self {
+            Self::Iox(t) => &mut **t,
+            #[cfg(feature = "zenoh")]
+            Self::Zenoh(t) => &mut **t,
+        }
+    }
+
+    /// Robot 0 after its stop: over iceoryx2, until the others' subscribers are gone;
+    /// over Zenoh (no subscriber count), a moment for the stop to leave.
+    fn linger(&mut self) {
+        match self {
+            Self::Iox(t) => fedaif_linger(t, 1),
+            #[cfg(feature = "zenoh")]
+            Self::Zenoh(t) => {
+                let _ = fedaif_recv(&mut **t, Instant::now() + Duration::from_millis(300), &|_, _| false);
+            }
+        }
+    }
+}
+
 pub fn robot(p: ChainParams) -> Result<()> {
-    let mut t = fedaif_open(&p.run, p.id, p.n, p.n, p.wait)?;
+    let mut end = End::open(&p)?;
+    let t = end.transport();
     let (idx, val) = entries(p.entries);
     let me = p.id as u16;
     let last = (p.n - 1) as u16;
@@ -54,13 +128,13 @@ pub fn robot(p: ChainParams) -> Result<()> {
             round += 1;
             let first = round == 1;
             let t0 = now_ns();
-            fedaif_send_to(&mut t, &next, me, round, &idx, &val)?;
+            fedaif_send_to(t, &next, me, round, &idx, &val)?;
             let patience = if first { Duration::from_millis(200) } else { answer };
             let give_up = Instant::now() + super::hop::SETUP;
             loop {
-                match fedaif_recv(&mut t, Instant::now() + patience, &|s, r| s == last && r == round)? {
+                match fedaif_recv(t, Instant::now() + patience, &|s, r| s == last && r == round)? {
                     Some(_) => break,
-                    None if first && Instant::now() < give_up => fedaif_send_to(&mut t, &next, me, round, &idx, &val)?,
+                    None if first && Instant::now() < give_up => fedaif_send_to(t, &next, me, round, &idx, &val)?,
                     None => bail!("chain: robot 0 got no block of round {round} from robot {last}"),
                 }
             }
@@ -72,23 +146,25 @@ pub fn robot(p: ChainParams) -> Result<()> {
                 break;
             }
         }
-        fedaif_send(&mut t, me, STOP, &idx, &val)?;
-        fedaif_linger(&mut t, 1);
+        fedaif_send(t, me, STOP, &idx, &val)?;
+        end.linger();
     } else {
         let prev = me - 1;
         let mut done = 0u32;
         loop {
-            let want = |s: u16, r: u32| (s == prev && r > done) || (s == 0 && r == STOP);
-            let Some((s, round, _)) = fedaif_recv(&mut t, Instant::now() + answer, &want)? else {
+            // Round 1 is answered each time robot 0 repeats it: over Zenoh a block put
+            // before its subscribers were known is lost, so the first round may need
+            // several tries to pass down the whole chain.
+            let want = |s: u16, r: u32| (s == prev && (r > done || r == 1)) || (s == 0 && r == STOP);
+            let Some((s, round, _)) = fedaif_recv(t, Instant::now() + answer, &want)? else {
                 bail!("chain: robot {me} got nothing from robot {prev}");
             };
             let t1 = now_ns();
             if s == 0 && round == STOP {
                 break;
             }
-            // Robot 0's repeats of round 1 are answered once.
             done = round;
-            fedaif_send_to(&mut t, &next, me, round, &idx, &val)?;
+            fedaif_send_to(t, &next, me, round, &idx, &val)?;
             if round as usize > p.warmup {
                 out.t_ns.push(t1);
             }

@@ -66,6 +66,8 @@ pub struct Report {
     /// Whether the hop pairs were pinned to CPUs.
     pub pinned: bool,
     pub chains: Vec<Chain>,
+    /// The same chains over fedaif's Zenoh transport (loopback TCP, through a world).
+    pub zenoh_chains: Vec<Chain>,
     pub bandwidth: Vec<Bandwidth>,
     pub cpu: Vec<Cpu>,
     pub modes: Vec<Mode>,
@@ -177,17 +179,20 @@ impl Report {
                 hops.push(row);
             }
         }
-        let chains: Vec<serde_json::Value> = self
-            .chains
-            .iter()
-            .map(|c| {
-                serde_json::json!({
-                    "n": c.n,
-                    "chain": pct(&q(&c.chain, 1.0)),
-                    "hop": pct(&q(&c.hops, 1.0)),
+        let chain_json = |chains: &[Chain]| -> Vec<serde_json::Value> {
+            chains
+                .iter()
+                .map(|c| {
+                    serde_json::json!({
+                        "n": c.n,
+                        "chain": pct(&q(&c.chain, 1.0)),
+                        "hop": pct(&q(&c.hops, 1.0)),
+                    })
                 })
-            })
-            .collect();
+                .collect()
+        };
+        let chains = chain_json(&self.chains);
+        let zenoh_chains = chain_json(&self.zenoh_chains);
         let modes: Vec<serde_json::Value> = self
             .modes
             .iter()
@@ -207,6 +212,7 @@ impl Report {
             "elapsed_s": self.elapsed.as_secs_f64(),
             "hops": hops,
             "chains": chains,
+            "zenoh_chains": zenoh_chains,
             "modes": modes,
         })
     }
@@ -236,6 +242,7 @@ impl Report {
         let _ = writeln!(s);
         self.hop_tables(&mut s);
         self.chain_table(&mut s);
+        self.zenoh_chain_table(&mut s);
         self.bandwidth_table(&mut s);
         self.cpu_table(&mut s);
         self.modes_table(&mut s);
@@ -483,6 +490,41 @@ impl Report {
         let xs: Vec<f64> = self.chains.iter().map(|c| (c.n - 1) as f64).collect();
         let ys: Vec<f64> = self.chains.iter().map(|c| q(&c.chain, 1.0).p50).collect();
         Some(fit(&xs, &ys))
+    }
+
+    /// The chains over Zenoh beside iceoryx2's of the same n (blocking).
+    fn zenoh_chain_table(&self, s: &mut String) {
+        if self.zenoh_chains.is_empty() {
+            return;
+        }
+        let _ = writeln!(
+            s,
+            "## 2b. The same commitment round over fedaif's Zenoh transport (loopback TCP; every block \
+             through the world's session, as in a team), beside iceoryx2 (µs)\n"
+        );
+        let _ = writeln!(
+            s,
+            "| n | rounds | Zenoh chain p50 | p99 | hop p50 | hop p99 | iceoryx2 chain p50 | Zenoh / iceoryx2 (chain p50) |"
+        );
+        let _ = writeln!(s, "|---:|---:|---:|---:|---:|---:|---:|---:|");
+        for z in &self.zenoh_chains {
+            let x = q(&z.chain, 1.0);
+            let h = q(&z.hops, 1.0);
+            let iox = self.chains.iter().find(|c| c.n == z.n).map(|c| q(&c.chain, 1.0).p50);
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} | {} | {} | {} |",
+                z.n,
+                x.n,
+                us(x.p50),
+                us(x.p99),
+                us(h.p50),
+                us(h.p99),
+                iox.map_or_else(|| "–".into(), us),
+                iox.map_or_else(|| "–".into(), |i| format!("{:.2}", x.p50 / i))
+            );
+        }
+        let _ = writeln!(s);
     }
 
     fn chain_table(&self, s: &mut String) {
