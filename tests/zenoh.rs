@@ -528,6 +528,16 @@ fn tls_files_are_private_and_never_overwritten() {
         "{err}"
     );
     assert!(!tls.join("world.json5").exists());
+    // A --dir that is a file is named, and left as it was.
+    std::fs::remove_dir_all(&tls).ok();
+    std::fs::write(&tls, "not a directory").unwrap();
+    let file = make("127.0.0.1:7447");
+    let err = text(&file.stderr);
+    assert!(
+        !file.status.success() && err.contains(tls.to_str().unwrap()) && err.contains("is not a directory"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&tls).unwrap(), b"not a directory");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -288,9 +288,15 @@ fn write_new(path: &Path, text: &str) -> Result<(), TlsError> {
 pub fn write_team(dir: &Path, robots: usize, address: &str, days: u32) -> Result<Vec<PathBuf>, TlsError> {
     let host = host_of(address)?;
     let files = team_files(dir, robots);
+    if dir.exists() && !dir.is_dir() {
+        return Err(TlsError::File {
+            path: dir.to_path_buf(),
+            reason: "is not a directory (--dir names the directory to write the files in)".to_string(),
+        });
+    }
     std::fs::create_dir_all(dir).map_err(|e| TlsError::File {
         path: dir.to_path_buf(),
-        reason: e.to_string(),
+        reason: format!("creating the directory: {e}"),
     })?;
     if let Some(f) = files.iter().find(|f| f.exists()) {
         return Err(TlsError::File {
