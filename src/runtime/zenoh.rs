@@ -203,35 +203,31 @@ impl ZenohOptions {
         }
         // Zenoh 1.10's TLS link can hold a written message until the link's next write
         // (strict teams over TLS on loopback stalled until their phase timeout in 7 of 13
-        // runs here; in none of 18 with this): keepalives on an idle link every
+        // runs here; in none of 26 with this): keepalives on an idle link every
         // hundredth of the lease (100 ms by default) push it out, unless the file says.
         let endpoints = ["listen/endpoints", "connect/endpoints"]
             .iter()
             .filter_map(|k| c.get_json(k).ok())
             .collect::<String>();
-        let keep_alive = "transport/link/tx/keep_alive";
-        if endpoints.contains("\"tls/")
-            && c.get_json(keep_alive).ok() == ::zenoh::Config::default().get_json(keep_alive).ok()
-        {
-            c.insert_json5(keep_alive, &TLS_KEEP_ALIVE.to_string())
-                .map_err(bad(format!("setting {keep_alive} in the Zenoh configuration")))?;
+        let mut ours = Vec::new();
+        if endpoints.contains("\"tls/") {
+            ours.push(("transport/link/tx/keep_alive", TLS_KEEP_ALIVE.to_string()));
         }
         if let Some(phase) = self.tolerant_phase {
             let close = (phase / 4).clamp(Duration::from_millis(500), Duration::from_secs(5));
             let lease = phase.clamp(Duration::from_secs(1), Duration::from_secs(10));
-            for (key, value) in [
-                (
-                    "transport/link/tx/queue/congestion_control/block/wait_before_close",
-                    close.as_micros().to_string(),
-                ),
-                ("transport/link/tx/lease", lease.as_millis().to_string()),
-            ] {
-                // A value the file left at Zenoh's default is fedaif's to choose.
-                let default = ::zenoh::Config::default().get_json(key).ok();
-                if c.get_json(key).ok() == default {
-                    c.insert_json5(key, &value)
-                        .map_err(bad(format!("setting {key} in the Zenoh configuration")))?;
-                }
+            ours.push((
+                "transport/link/tx/queue/congestion_control/block/wait_before_close",
+                close.as_micros().to_string(),
+            ));
+            ours.push(("transport/link/tx/lease", lease.as_millis().to_string()));
+        }
+        // A value the file left at Zenoh's default is fedaif's to choose.
+        let defaults = ::zenoh::Config::default();
+        for (key, value) in ours {
+            if c.get_json(key).ok() == defaults.get_json(key).ok() {
+                c.insert_json5(key, &value)
+                    .map_err(bad(format!("setting {key} in the Zenoh configuration")))?;
             }
         }
         Ok(c)

@@ -321,6 +321,10 @@ fn u32_at(b: &[u8], k: usize) -> u32 {
     u32::from_le_bytes([b[k], b[k + 1], b[k + 2], b[k + 3]])
 }
 
+fn u64_at(b: &[u8], k: usize) -> u64 {
+    u64::from_le_bytes(b[k..k + 8].try_into().expect("eight bytes"))
+}
+
 fn flag(v: u8, what: &'static str) -> Result<bool, ControlError> {
     match v {
         0 => Ok(false),
@@ -477,14 +481,13 @@ impl<T: Testbed> Body<T> {
                 zero(&b[1..2], "Start padding")?;
                 let len = usize::from(u16_at(b, 2));
                 exact(b, START_FIXED + len)?;
-                let u64_at = |at: usize| u64::from_le_bytes(b[at..at + 8].try_into().expect("8 bytes"));
                 Self::Start(Start {
                     rejoin,
-                    nonce: u64_at(4),
+                    nonce: u64_at(b, 4),
                     clock: Handshake {
-                        hello_sent_ns: u64_at(12),
-                        hello_received_ns: u64_at(20),
-                        sent_ns: u64_at(28),
+                        hello_sent_ns: u64_at(b, 12),
+                        hello_received_ns: u64_at(b, 20),
+                        sent_ns: u64_at(b, 28),
                     },
                     state: get_value(cfg, &b[START_FIXED..], len)?,
                 })

@@ -85,24 +85,23 @@ fn end_round<T: Testbed>(r: &mut Remote<'_, '_, T>, info: &RoundInfo) -> Result<
         Clocks::Estimated => sv.members[i].clock.map(|c| c.to_world(t)),
     };
     if coordinated && info.order.iter().all(|i| reports.contains_key(&(*i as u16))) {
-        let sends: Option<Vec<u64>> = info
+        // (receipt of the last predecessor's message, publish of its own), robot by robot.
+        let times: Option<Vec<(u64, u64)>> = info
             .order
             .iter()
-            .map(|&i| on_world(i, reports[&(i as u16)].t_send_ns))
+            .map(|&i| {
+                let d = &reports[&(i as u16)];
+                Some((on_world(i, d.t_recv_ns)?, on_world(i, d.t_send_ns)?))
+            })
             .collect();
-        let recvs: Option<Vec<u64>> = info
-            .order
-            .iter()
-            .map(|&i| on_world(i, reports[&(i as u16)].t_recv_ns))
-            .collect();
-        if let (Some(sends), Some(recvs)) = (sends, recvs) {
-            if let Some(&last) = sends.last() {
+        if let Some(times) = times {
+            if let Some(&(_, last)) = times.last() {
                 sv.w.hist
                     .commitment
                     .saturating_record(last.saturating_sub(r.round_start));
             }
-            for k in 1..info.order.len() {
-                sv.w.hist.hop.saturating_record(recvs[k].saturating_sub(sends[k - 1]));
+            for w in times.windows(2) {
+                sv.w.hist.hop.saturating_record(w[1].0.saturating_sub(w[0].1));
             }
         }
     }
