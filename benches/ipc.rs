@@ -326,18 +326,22 @@ fn chain_all(plan: &Plan, dir: &Path, report: &mut Report) -> Result<()> {
     Ok(())
 }
 
+/// A Zenoh endpoint on a loopback TCP port nobody listens on now (the kernel's choice),
+/// for the world process of a measurement over Zenoh.
+fn loopback_endpoint() -> String {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map_or(0, |a| a.port());
+    format!("tcp/127.0.0.1:{port}")
+}
+
 /// One commitment chain of `n` robot processes waiting as `wait` says.
 fn chain_of(plan: &Plan, dir: &Path, n: usize, wait: Option<Duration>, zenoh: bool) -> Result<Chain> {
     let entries = common::sizes()[1].entries; // the 64 B block
     let run = run_id("c");
     let mut g = Group::new();
     let outs: Vec<PathBuf> = (0..n).map(|i| dir.join(format!("{run}-{i}.json"))).collect();
-    let endpoint = zenoh.then(|| {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .and_then(|l| l.local_addr())
-            .map_or(0, |a| a.port());
-        format!("tcp/127.0.0.1:{port}")
-    });
+    let endpoint = zenoh.then(loopback_endpoint);
     let params = |id: usize| ChainParams {
         run: run.clone(),
         n,
@@ -446,12 +450,7 @@ fn bandwidth_all(plan: &Plan, dir: &Path, sizes: &[Size], report: &mut Report) -
             let run = run_id("b");
             let mut g = Group::new();
             let outs: Vec<PathBuf> = (0..=n).map(|i| dir.join(format!("{run}-{i}.json"))).collect();
-            let endpoint = zenoh.then(|| {
-                let port = std::net::TcpListener::bind("127.0.0.1:0")
-                    .and_then(|l| l.local_addr())
-                    .map_or(0, |a| a.port());
-                format!("tcp/127.0.0.1:{port}")
-            });
+            let endpoint = zenoh.then(loopback_endpoint);
             if zenoh {
                 g.spawn(
                     "chain-world",

@@ -14,14 +14,14 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
-use fedaif::runtime::{Topic, Transport, TransportError};
+use fedaif::runtime::{Topic, TransportError};
 use fedaif::wire;
 use iceoryx2::port::backpressure_strategy::BackpressureStrategy;
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::common::{self, STOP, check_deadline, entries, meta, now_ns};
-use super::hop::{SETUP, fedaif_linger, fedaif_open};
+use super::hop::{End, SETUP};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct BwParams {
@@ -79,38 +79,14 @@ pub fn run(p: BwParams) -> Result<()> {
     if p.raw { raw(p) } else { fedaif(p) }
 }
 
-/// A robot's Zenoh endpoint for the bandwidth run, connected to the world (the publisher
-/// gives the others a second to connect).
-fn open_zenoh(p: &BwParams, team: usize, endpoint: &str) -> Result<Box<dyn Transport>> {
-    #[cfg(feature = "zenoh")]
-    {
-        use fedaif::runtime::zenoh::{Zenoh, ZenohOptions};
-        let options = ZenohOptions {
-            endpoint: Some(endpoint.to_string()),
-            ..ZenohOptions::loopback(SETUP)
-        };
-        let t = Zenoh::open(&p.run, fedaif::runtime::iox2::Role::Robot(p.id), team, &options)?;
-        if p.id == 0 {
-            std::thread::sleep(Duration::from_secs(1));
-        }
-        Ok(Box::new(t))
-    }
-    #[cfg(not(feature = "zenoh"))]
-    {
-        let _ = (p, team);
-        bail!("bandwidth over Zenoh ({endpoint}): this bench was built without the feature zenoh")
-    }
-}
-
 fn fedaif(p: BwParams) -> Result<()> {
     let team = p.n + 1;
-    // iceoryx2 (once every subscriber is there), or Zenoh.
-    let mut iox = None;
-    let mut zenoh = None;
-    let t: &mut dyn Transport = match &p.zenoh {
-        None => iox.insert(fedaif_open(&p.run, p.id, team, team, None)?),
-        Some(e) => &mut **zenoh.insert(open_zenoh(&p, team, e)?),
-    };
+    let mut end = End::open(&p.run, p.id, team, None, p.zenoh.as_deref())?;
+    // Over Zenoh the publisher gives the subscribers a second to connect.
+    if p.zenoh.is_some() && p.id == 0 {
+        std::thread::sleep(Duration::from_secs(1));
+    }
+    let t = end.transport();
     if p.id == 0 {
         for (k, &count) in p.entries.iter().enumerate() {
             let (idx, val) = entries(count);
@@ -137,11 +113,7 @@ fn fedaif(p: BwParams) -> Result<()> {
                 .map(drop)
                 .map_err(|e| TransportError::Encode(Box::new(e)))
         })?;
-        match iox.as_mut() {
-            Some(iox) => fedaif_linger(iox, 1),
-            // Zenoh has no subscriber count: a moment for the stop to leave.
-            None => std::thread::sleep(Duration::from_millis(500)),
-        }
+        end.linger(Duration::from_millis(500));
         common::write_result(&p.out, &BwResult::default())
     } else {
         let mut phases = vec![Phase::default(); p.entries.len()];

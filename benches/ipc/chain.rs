@@ -12,9 +12,8 @@ use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 
 use super::common::{self, STOP, entries, now_ns};
-use super::hop::{fedaif_linger, fedaif_open, fedaif_recv, fedaif_send, fedaif_send_to};
+use super::hop::{End, fedaif_recv, fedaif_send, fedaif_send_to};
 use fedaif::runtime::Addressee;
-use fedaif::runtime::iox2::Iox2;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ChainParams {
@@ -46,8 +45,8 @@ pub struct ChainResult {
 /// of a team), until robot 0 says stop or nothing has come for a minute.
 #[cfg(feature = "zenoh")]
 pub fn world(p: ChainParams) -> Result<()> {
-    use fedaif::runtime::iox2::Role;
-    let mut t = zenoh_open(&p, Role::World)?;
+    let endpoint = p.zenoh.as_deref().unwrap_or_default();
+    let mut t = super::hop::zenoh_open(&p.run, fedaif::runtime::iox2::Role::World, p.n, endpoint, p.wait)?;
     let idle = Duration::from_secs(60);
     while fedaif_recv(&mut t, Instant::now() + idle, &|s, r| s == 0 && r == STOP)?.is_some_and(|(_, r, _)| r != STOP) {}
     // Let the stop reach every robot before the world's session closes.
@@ -55,63 +54,8 @@ pub fn world(p: ChainParams) -> Result<()> {
     Ok(())
 }
 
-#[cfg(feature = "zenoh")]
-fn zenoh_open(p: &ChainParams, role: fedaif::runtime::iox2::Role) -> Result<fedaif::runtime::zenoh::Zenoh> {
-    use fedaif::runtime::zenoh::{Zenoh, ZenohOptions};
-    let options = ZenohOptions {
-        endpoint: p.zenoh.clone(),
-        ..ZenohOptions::loopback(super::hop::SETUP)
-    };
-    let mut t = Zenoh::open(&p.run, role, p.n, &options)?;
-    t.set_spin(p.wait);
-    Ok(t)
-}
-
-/// A robot's endpoint: fedaif's iceoryx2 transport, or its Zenoh one (connected to the
-/// world's).
-enum End {
-    Iox(Box<Iox2>),
-    #[cfg(feature = "zenoh")]
-    Zenoh(Box<fedaif::runtime::zenoh::Zenoh>),
-}
-
-impl End {
-    fn open(p: &ChainParams) -> Result<Self> {
-        if p.zenoh.is_none() {
-            return Ok(Self::Iox(Box::new(fedaif_open(&p.run, p.id, p.n, p.n, p.wait)?)));
-        }
-        #[cfg(feature = "zenoh")]
-        return Ok(Self::Zenoh(Box::new(zenoh_open(
-            p,
-            fedaif::runtime::iox2::Role::Robot(p.id),
-        )?)));
-        #[cfg(not(feature = "zenoh"))]
-        bail!("chain over Zenoh: this bench was built without the feature zenoh")
-    }
-
-    fn transport(&mut self) -> &mut dyn fedaif::runtime::Transport {
-        match self {
-            Self::Iox(t) => &mut **t,
-            #[cfg(feature = "zenoh")]
-            Self::Zenoh(t) => &mut **t,
-        }
-    }
-
-    /// Robot 0 after its stop: over iceoryx2, until the others' subscribers are gone;
-    /// over Zenoh (no subscriber count), a moment for the stop to leave.
-    fn linger(&mut self) {
-        match self {
-            Self::Iox(t) => fedaif_linger(t, 1),
-            #[cfg(feature = "zenoh")]
-            Self::Zenoh(t) => {
-                let _ = fedaif_recv(&mut **t, Instant::now() + Duration::from_millis(300), &|_, _| false);
-            }
-        }
-    }
-}
-
 pub fn robot(p: ChainParams) -> Result<()> {
-    let mut end = End::open(&p)?;
+    let mut end = End::open(&p.run, p.id, p.n, p.wait, p.zenoh.as_deref())?;
     let t = end.transport();
     let (idx, val) = entries(p.entries);
     let me = p.id as u16;
@@ -147,7 +91,7 @@ pub fn robot(p: ChainParams) -> Result<()> {
             }
         }
         fedaif_send(t, me, STOP, &idx, &val)?;
-        end.linger();
+        end.linger(Duration::from_millis(300));
     } else {
         let prev = me - 1;
         let mut done = 0u32;

@@ -208,6 +208,78 @@ pub fn fedaif_linger(t: &mut Iox2, left: usize) {
     }
 }
 
+/// Open endpoint `role` of run `run` (a team of `team`) over fedaif's Zenoh transport,
+/// the world listening on `endpoint` and the robots connecting to it, waiting as `wait`
+/// says.
+#[cfg(feature = "zenoh")]
+pub fn zenoh_open(
+    run: &str,
+    role: Role,
+    team: usize,
+    endpoint: &str,
+    wait: Option<Duration>,
+) -> Result<fedaif::runtime::zenoh::Zenoh> {
+    use fedaif::runtime::zenoh::{Zenoh, ZenohOptions};
+    let options = ZenohOptions {
+        endpoint: Some(endpoint.to_string()),
+        ..ZenohOptions::loopback(SETUP)
+    };
+    let mut t = Zenoh::open(run, role, team, &options)?;
+    t.set_spin(wait);
+    Ok(t)
+}
+
+/// A robot's endpoint in a benchmark of many processes: fedaif's iceoryx2 transport, or
+/// its Zenoh one (connected to a world process).
+pub enum End {
+    Iox(Box<Iox2>),
+    #[cfg(feature = "zenoh")]
+    Zenoh(Box<fedaif::runtime::zenoh::Zenoh>),
+}
+
+impl End {
+    /// Robot `me` of a team of `team`: over iceoryx2 once every robot's block subscriber
+    /// is there ([`fedaif_open`]); over Zenoh (`zenoh`: the world's endpoint) at once.
+    pub fn open(run: &str, me: usize, team: usize, wait: Option<Duration>, zenoh: Option<&str>) -> Result<Self> {
+        let Some(endpoint) = zenoh else {
+            return Ok(Self::Iox(Box::new(fedaif_open(run, me, team, team, wait)?)));
+        };
+        #[cfg(feature = "zenoh")]
+        return Ok(Self::Zenoh(Box::new(zenoh_open(
+            run,
+            Role::Robot(me),
+            team,
+            endpoint,
+            wait,
+        )?)));
+        #[cfg(not(feature = "zenoh"))]
+        bail!("over Zenoh ({endpoint}): this bench was built without the feature zenoh")
+    }
+
+    pub fn transport(&mut self) -> &mut dyn Transport {
+        match self {
+            Self::Iox(t) => &mut **t,
+            #[cfg(feature = "zenoh")]
+            Self::Zenoh(t) => &mut **t,
+        }
+    }
+
+    /// After the last message: over iceoryx2, until the others' subscribers are gone
+    /// ([`fedaif_linger`]); over Zenoh (no subscriber count), draining for `zenoh_wait`
+    /// for the message to leave.
+    pub fn linger(&mut self, zenoh_wait: Duration) {
+        match self {
+            Self::Iox(t) => fedaif_linger(t, 1),
+            #[cfg(feature = "zenoh")]
+            Self::Zenoh(t) => {
+                let _ = fedaif_recv(&mut **t, Instant::now() + zenoh_wait, &|_, _| false);
+            }
+        }
+        #[cfg(not(feature = "zenoh"))]
+        let _ = zenoh_wait;
+    }
+}
+
 pub fn fedaif(p: HopParams) -> Result<()> {
     let me = usize::from(p.side);
     let mut t = fedaif_open(&p.run, me, 2, 2, p.wait.fedaif())?;
