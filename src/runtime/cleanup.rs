@@ -1,9 +1,11 @@
 //! Clean-up of what earlier fedaif runs left in iceoryx2's folders, bounded in time and
 //! interruptible: half-created shared-memory files, node entries without a monitor, dead
-//! nodes and services no live node uses. Only names with fedaif's prefix are touched,
-//! and nothing of a live process: a file or node entry is stale when the process its
-//! name carries is gone, a half-created file also when it has stayed so for
-//! [`STALE_AGE`], and a service when no node uses it and it is older than that.
+//! nodes, unfinished services and services no live node uses, and the files of event
+//! listeners whose process died while it made them. Only names with fedaif's prefix are
+//! touched, and nothing of a live process: a file or node entry is stale when the process
+//! its name carries is gone, a half-created file also when it has stayed so for
+//! [`STALE_AGE`], and a service when no node uses it (or it was never finished) and it is
+//! older than that, or than [`DEAD_CREATOR_AGE`] when a dead node was making or using it.
 //!
 //! The layout (iceoryx2 0.10, Linux): shared memory in `/dev/shm/fedaif_<hash>_<ids>.<kind>`
 //! (`.data`, `.connection`, `.dynamic`, `.event_mgmt`, ...), node entries in
@@ -34,7 +36,8 @@ pub const SHM_DIR: &str = "/dev/shm";
 /// What a clean-up removed, and what it could not.
 #[derive(Debug, Default, Clone)]
 pub struct Cleaned {
-    /// Half-created shared-memory files removed.
+    /// Half-created files removed: shared memory, unfinished service files, and the
+    /// files of listeners whose process is gone.
     pub half_created: usize,
     /// Node entries without a monitor or details removed.
     pub orphan_nodes: usize,
@@ -65,7 +68,7 @@ pub enum Outcome {
 }
 
 /// The one line to print when something is left that fedaif cannot remove.
-pub const BY_HAND: &str = "when no fedaif team runs, remove them by hand: rm -rf /dev/shm/fedaif_* /tmp/iceoryx2/nodes/*fedaif* /tmp/iceoryx2/services/fedaif_*, and node folders under /tmp/iceoryx2/nodes/ that hold fedaif_ files";
+pub const BY_HAND: &str = "when no fedaif team runs, remove them by hand: rm -rf /dev/shm/fedaif_* /tmp/iceoryx2/fedaif_* /tmp/iceoryx2/nodes/*fedaif* /tmp/iceoryx2/services/fedaif_*, and node folders under /tmp/iceoryx2/nodes/ that hold fedaif_ files";
 
 /// Clean up after earlier runs for at most `limit`, returning early when `stop` is raised.
 /// The work runs on its own thread: a clean-up stuck inside iceoryx2 never holds up the
@@ -103,7 +106,7 @@ pub fn report(who: &str, outcome: &Outcome) {
         Outcome::Done(c) => {
             if c.removed() > 0 {
                 tracing::info!(
-                    "{who}: removed what earlier runs left: {} dead iceoryx2 node(s), {} half-removed node entries, {} half-created shared-memory file(s), {} unused service(s)",
+                    "{who}: removed what earlier runs left: {} dead iceoryx2 node(s), {} half-removed node entries, {} half-created file(s), {} unused service(s)",
                     c.dead_nodes,
                     c.orphan_nodes,
                     c.half_created,
@@ -132,6 +135,8 @@ pub fn clean_now() -> Cleaned {
     remove_half_created(Path::new(SHM_DIR), &mut c);
     let root = config().global.root_path().to_string();
     let nodes = Path::new(&root).join("nodes");
+    // Read before iceoryx2 removes the dead nodes' entries, which hold them.
+    let dead_tags = services_of_dead_nodes(&nodes);
     remove_orphan_nodes(&nodes, false, &mut c);
     match cleanup_dead_nodes() {
         Ok(n) => c.dead_nodes = n,
@@ -139,8 +144,126 @@ pub fn clean_now() -> Cleaned {
         Err(e) => tracing::debug!("iceoryx2's clean-up of dead nodes: {e}"),
     }
     remove_orphan_nodes(&nodes, true, &mut c);
-    remove_orphan_services(&Path::new(&root).join("services"), &mut c);
+    let services = Path::new(&root).join("services");
+    remove_half_created_services(&services, &dead_tags, &mut c);
+    remove_orphan_services(&services, &dead_tags, &mut c);
+    remove_dead_listeners(Path::new(&root), ".event", &mut c);
+    remove_dead_listeners(Path::new(SHM_DIR), ".event_mgmt", &mut c);
     c
+}
+
+/// How old a half-created or unused service that a dead node was creating or opening
+/// must be before it is removed: its creator, if alive, finished long before (creating
+/// one takes microseconds), and the dead one never will.
+pub const DEAD_CREATOR_AGE: Duration = Duration::from_millis(250);
+
+/// The services dead nodes had tags for, as seen by every clean-up of this process: the
+/// first one (a launcher's, at its start) sees the tags before iceoryx2 removes the dead
+/// nodes, the last one (at its end) removes what was then too young to remove.
+static DEAD_TAGS: std::sync::Mutex<std::collections::BTreeSet<String>> =
+    std::sync::Mutex::new(std::collections::BTreeSet::new());
+
+/// The hashes of the services that nodes of processes that are gone were creating or
+/// using (a node writes a service's tag into its entry before it creates or opens it),
+/// with those earlier clean-ups of this process saw.
+fn services_of_dead_nodes(nodes: &Path) -> std::collections::BTreeSet<String> {
+    let mut seen = DEAD_TAGS.lock().unwrap_or_else(|e| e.into_inner());
+    seen.extend(dead_tags_now(nodes));
+    seen.clone()
+}
+
+fn dead_tags_now(nodes: &Path) -> std::collections::BTreeSet<String> {
+    let prefix = String::from_utf8_lossy(PREFIX).into_owned();
+    let mut tags = std::collections::BTreeSet::new();
+    let Ok(entries) = std::fs::read_dir(nodes) else {
+        return tags;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Ok(id) = name.parse::<u128>() else {
+            continue;
+        };
+        if alive(pid_of(id)) {
+            continue;
+        }
+        let Ok(files) = std::fs::read_dir(e.path()) else {
+            continue;
+        };
+        for f in files.flatten() {
+            let f = f.file_name().to_string_lossy().into_owned();
+            if let Some(hash) = f.strip_prefix(&prefix).and_then(|r| r.strip_suffix(".service_tag")) {
+                tags.insert(hash.to_string());
+            }
+        }
+    }
+    tags
+}
+
+/// Whether a service no node uses is abandoned: older than [`STALE_AGE`], or than
+/// [`DEAD_CREATOR_AGE`] when a dead node had its tag.
+fn abandoned(services: &Path, hash: &str, dead_tags: &std::collections::BTreeSet<String>) -> bool {
+    let file = services.join(format!("{}{hash}.service", String::from_utf8_lossy(PREFIX)));
+    std::fs::metadata(file).is_ok_and(|m| {
+        let a = age(&m);
+        a >= STALE_AGE || (a >= DEAD_CREATOR_AGE && dead_tags.contains(hash))
+    })
+}
+
+/// Remove fedaif's static service files that were never finished (still writable: iceoryx2
+/// makes them read-only once written), abandoned by their creator ([`abandoned`]). Nothing
+/// else of such a service exists yet, and iceoryx2 would make everyone who opens it wait.
+fn remove_half_created_services(services: &Path, dead_tags: &std::collections::BTreeSet<String>, c: &mut Cleaned) {
+    use std::os::unix::fs::PermissionsExt;
+    let prefix = String::from_utf8_lossy(PREFIX).into_owned();
+    let Ok(entries) = std::fs::read_dir(services) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(hash) = name.strip_prefix(&prefix).and_then(|r| r.strip_suffix(".service")) else {
+            continue;
+        };
+        let Ok(meta) = e.metadata() else {
+            continue;
+        };
+        if !meta.is_file() || meta.permissions().mode() & 0o200 == 0 || !abandoned(services, hash, dead_tags) {
+            continue;
+        }
+        match std::fs::remove_file(e.path()) {
+            Ok(()) => c.half_created += 1,
+            Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
+            Err(err) => c.left.push((e.path(), err.to_string())),
+        }
+    }
+}
+
+/// Remove the files of event listeners whose process is gone (`fedaif_<listener id>.event`
+/// in iceoryx2's folder, `fedaif_<hash>_<listener id>.event_mgmt` in shared memory): a
+/// process killed while it created a listener leaves them where iceoryx2's clean-up of
+/// its node does not look.
+fn remove_dead_listeners(dir: &Path, suffix: &str, c: &mut Cleaned) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !is_ours(&name) || !name.ends_with(suffix) {
+            continue;
+        }
+        // A socket or a shared-memory file, never a folder.
+        if e.file_type().is_ok_and(|t| t.is_dir()) {
+            continue;
+        }
+        let mut ids = ids_in(&name).peekable();
+        if ids.peek().is_none() || ids.any(|id| alive(pid_of(id))) {
+            continue;
+        }
+        match std::fs::remove_file(e.path()) {
+            Ok(()) => c.half_created += 1,
+            Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
+            Err(err) => c.left.push((e.path(), err.to_string())),
+        }
+    }
 }
 
 /// Whether process `pid` runs (a zombie, dead but not yet reaped, does not).
@@ -273,19 +396,14 @@ fn remove_orphan_nodes(nodes: &Path, all: bool, c: &mut Cleaned) {
     }
 }
 
-/// Remove fedaif services that no existing node uses, created more than [`STALE_AGE`] ago.
-fn remove_orphan_services(services: &Path, c: &mut Cleaned) {
+/// Remove fedaif services that no existing node uses (or whose dynamic part was never
+/// created) and that are [`abandoned`].
+fn remove_orphan_services(services: &Path, dead_tags: &std::collections::BTreeSet<String>, c: &mut Cleaned) {
     let cfg = config();
-    let old_enough = |hash: &str| {
-        std::fs::metadata(services.join(format!("{}{hash}.service", String::from_utf8_lossy(PREFIX))))
-            .map(|m| age(&m) >= STALE_AGE)
-            .unwrap_or(false)
-    };
     let mut orphans = Vec::new();
     let listed = ipc::Service::list(&cfg, |s| {
-        if let Some(d) = &s.dynamic_details
-            && d.nodes.is_empty()
-            && old_enough(&s.static_details.service_hash().to_string())
+        if s.dynamic_details.as_ref().is_none_or(|d| d.nodes.is_empty())
+            && abandoned(services, &s.static_details.service_hash().to_string(), dead_tags)
         {
             use iceoryx2::service::messaging_pattern::MessagingPattern as P;
             use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as S;
@@ -364,6 +482,83 @@ mod tests {
             assert_eq!(!dir.join(name).exists(), *removed, "{name}");
         }
         assert_eq!(c.half_created, 1);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    fn file_with(path: &Path, mode: u32, age: Duration) {
+        use std::os::unix::fs::PermissionsExt;
+        let f = std::fs::File::create(path).unwrap();
+        f.set_modified(SystemTime::now() - age).unwrap();
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode)).unwrap();
+    }
+
+    #[test]
+    fn unfinished_services_go_when_a_dead_node_was_making_them_or_when_old() {
+        let dir = std::env::temp_dir().join(format!("fedaif-cleanup-services-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let nodes = dir.join("nodes");
+        let services = dir.join("services");
+        let dead = 5u128 << 96;
+        let live = (u128::from(std::process::id()) << 64) | 1;
+        for (id, tag) in [(dead, "aaa"), (dead, "eee"), (live, "bbb")] {
+            std::fs::create_dir_all(nodes.join(id.to_string())).unwrap();
+            std::fs::write(
+                nodes.join(id.to_string()).join(format!("fedaif_{tag}.service_tag")),
+                b"",
+            )
+            .unwrap();
+        }
+        let tags = dead_tags_now(&nodes);
+        assert_eq!(tags.iter().map(String::as_str).collect::<Vec<_>>(), ["aaa", "eee"]);
+        std::fs::create_dir_all(&services).unwrap();
+        let s = Duration::from_secs;
+        let files = [
+            ("fedaif_aaa.service", 0o600, s(2), true),   // a dead node's, unfinished
+            ("fedaif_bbb.service", 0o600, s(2), false),  // a live node's, young
+            ("fedaif_ccc.service", 0o600, s(20), true),  // nobody's, old
+            ("fedaif_ddd.service", 0o400, s(20), false), // finished (read-only)
+            ("fedaif_eee.service", 0o600, Duration::ZERO, false), // just made
+            ("other_fff.service", 0o600, s(20), false),  // not fedaif's
+        ];
+        for (name, mode, age, _) in &files {
+            file_with(&services.join(name), *mode, *age);
+        }
+        let mut c = Cleaned::default();
+        remove_half_created_services(&services, &tags, &mut c);
+        for (name, _, _, removed) in &files {
+            assert_eq!(!services.join(name).exists(), *removed, "{name}");
+        }
+        assert_eq!(c.half_created, 2);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn listeners_of_dead_processes_are_removed() {
+        let dir = std::env::temp_dir().join(format!("fedaif-cleanup-listeners-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let dead = 5u128 << 96;
+        let live = (u128::from(std::process::id()) << 64) | 1;
+        let hash = "b9fc73e5c1f646968758453273c6c65cb372831b";
+        let files = [
+            (format!("fedaif_{dead}.event"), true),
+            (format!("fedaif_{live}.event"), false),
+            (format!("fedaif_{hash}_{dead}.event_mgmt"), true),
+            (format!("fedaif_{hash}_{live}.event_mgmt"), false),
+            (format!("fedaif_{dead}.node_monitor"), false),
+            (format!("other_{dead}.event"), false),
+            ("fedaif_notanid.event".to_string(), false),
+        ];
+        for (name, _) in &files {
+            std::fs::write(dir.join(name), b"").unwrap();
+        }
+        let mut c = Cleaned::default();
+        remove_dead_listeners(&dir, ".event", &mut c);
+        remove_dead_listeners(&dir, ".event_mgmt", &mut c);
+        for (name, removed) in &files {
+            assert_eq!(!dir.join(name).exists(), *removed, "{name}");
+        }
+        assert_eq!(c.half_created, 2);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
