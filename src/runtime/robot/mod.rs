@@ -135,6 +135,14 @@ pub(super) struct Gaps {
     recent: std::collections::VecDeque<Duration>,
 }
 
+/// The wait after a robot's first Hello before it says Hello again (it doubles each time).
+pub const HELLO_FIRST: Duration = Duration::from_millis(20);
+
+/// The longest wait between two Hellos: a world that has not answered for this long is
+/// slow to open, and a Hello this often fills none of its buffers (64 messages) in under
+/// 16 s.
+pub const HELLO_LAST: Duration = Duration::from_millis(250);
+
 /// Gaps remembered.
 pub(super) const GAP_WINDOW: usize = 32;
 /// Patience, in multiples of the median recent gap.
@@ -213,7 +221,8 @@ impl<T: Testbed> Robot<'_, T> {
         self.last_request = None;
     }
 
-    /// Handshake: say Hello until the world answers Start, then Ready. A Start with
+    /// Handshake: say Hello until the world answers Start ([`HELLO_FIRST`] after the first
+    /// Hello, then twice as long each time up to [`HELLO_LAST`]), then Ready. A Start with
     /// `rejoin` admits a robot mid-run (restarted, or back after losing touch) at its
     /// round; it starts that episode with the prior and repairs.
     fn join(&mut self, t: &mut dyn Transport, rejoin: bool) -> Result<(), RuntimeError> {
@@ -231,18 +240,28 @@ impl<T: Testbed> Robot<'_, T> {
             publisher: t.block_publisher().unwrap_or(0).to_le_bytes(),
             mac: [0; 32],
         };
+        // Hellos at growing intervals: a world still opening its services (a large team
+        // on a busy machine takes seconds) reads none of them, and a Hello every 20 ms
+        // would fill its buffer (and make it answer each one) before it reads.
+        let mut every = HELLO_FIRST;
+        let mut next_hello = Instant::now();
         let (round, start_rejoin, clock) = loop {
-            // Each Hello carries its own send time, which the world's Start echoes.
-            hello.sent_ns = monotonic_ns();
-            self.spec.secret().sign_hello(id, &mut hello);
-            match send_ctl(t, &Message::<T>::new(id, team, 0, Body::Hello(hello))) {
-                // A world that is still opening its services (a large team takes seconds)
-                // reads nothing yet: go on saying Hello until the start-up timeout.
-                Err(TransportError::Stalled { .. }) => {}
-                r => r?,
+            if Instant::now() >= next_hello {
+                // Each Hello carries its own send time, which the world's Start echoes.
+                hello.sent_ns = monotonic_ns();
+                self.spec.secret().sign_hello(id, &mut hello);
+                match send_ctl(t, &Message::<T>::new(id, team, 0, Body::Hello(hello))) {
+                    // A world that reads nothing yet: go on saying Hello until the
+                    // start-up timeout.
+                    Err(TransportError::Stalled { .. }) => {}
+                    r => r?,
+                }
+                next_hello = Instant::now() + every;
+                every = (every * 2).min(HELLO_LAST);
             }
+            let wait = next_hello.saturating_duration_since(Instant::now()).max(Duration::from_millis(1));
             let inbox = &mut self.inbox;
-            t.poll_from(Duration::from_millis(20), &mut |tp, o, b| inbox.take(tp, o, b))?;
+            t.poll_from(wait, &mut |tp, o, b| inbox.take(tp, o, b))?;
             let received_ns = monotonic_ns();
             // Only the answer to this Hello: a Start of an earlier one (the world answers
             // every Hello it hears) would admit the robot at a round the world has left.
