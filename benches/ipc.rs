@@ -98,11 +98,11 @@ impl Plan {
         } else {
             Self {
                 quick,
-                rounds: 2,
+                rounds: 6,
                 hop_iters: 10_000,
                 hop_warmup: 300,
                 hop_min_iters: 300,
-                hop_max_secs: 0.75,
+                hop_max_secs: 0.25,
                 chain_ns: vec![2, 3, 5, 8, 16],
                 chain_rounds: 3_000,
                 chain_warmup: 50,
@@ -275,7 +275,10 @@ fn hop_all(plan: &Plan, dir: &Path, sizes: &[Size], report: &mut Report) -> Resu
         variants.push((ipc::report::ZENOH, Wait::Block, false));
     }
     let mut merged: BTreeMap<HopKey, Vec<Vec<u64>>> = BTreeMap::new();
+    let mut rounds: BTreeMap<HopKey, Vec<Vec<f64>>> = BTreeMap::new();
     let mut add = |key: HopKey, r: HopResult| {
+        let p50s = r.rtt_ns.iter().map(|v| ipc::report::q(v, 0.5).p50).collect();
+        rounds.entry(key).or_default().push(p50s);
         let slot = merged.entry(key).or_insert_with(|| vec![Vec::new(); sizes.len()]);
         for (s, v) in slot.iter_mut().zip(r.rtt_ns) {
             s.extend(v);
@@ -308,6 +311,7 @@ fn hop_all(plan: &Plan, dir: &Path, sizes: &[Size], report: &mut Report) -> Resu
         }
     }
     report.hops = merged;
+    report.hop_rounds = rounds;
     report.pinned = common::can_pin();
     Ok(())
 }

@@ -63,6 +63,9 @@ pub struct Report {
     pub sizes: Vec<Size>,
     /// Round trips in ns per size.
     pub hops: BTreeMap<HopKey, Vec<Vec<u64>>>,
+    /// One-way p50 in ns per round and size: the variants of a round run back to back,
+    /// so a round's fedaif / raw ratio is paired in time (see [`Report::paired`]).
+    pub hop_rounds: BTreeMap<HopKey, Vec<Vec<f64>>>,
     /// Whether the hop pairs were pinned to CPUs.
     pub pinned: bool,
     pub chains: Vec<Chain>,
@@ -654,9 +657,58 @@ impl Report {
         let _ = writeln!(s);
     }
 
+    /// Per size, the fedaif / raw iceoryx2 ratios of the one-way p50, one per round (the
+    /// two measured back to back), sorted: on a shared machine whose speed moves between
+    /// minutes, these are steadier than the ratio of the pooled samples.
+    pub fn paired(&self, wait: Wait) -> Vec<Vec<f64>> {
+        let get = |v: &'static str| self.hop_rounds.get(&HopKey::new(v, wait, false));
+        let (Some(f), Some(r)) = (get("fedaif"), get("raw iceoryx2")) else {
+            return Vec::new();
+        };
+        (0..self.sizes.len())
+            .map(|k| {
+                let mut x: Vec<f64> = f
+                    .iter()
+                    .zip(r)
+                    .filter_map(|(f, r)| Some(ratio(*f.get(k)?, *r.get(k)?)))
+                    .filter(|x| x.is_finite())
+                    .collect();
+                x.sort_by(f64::total_cmp);
+                x
+            })
+            .collect()
+    }
+
     fn targets(&self, s: &mut String) {
         let _ = writeln!(s, "## Targets of issue 6 (ratios from this run)\n");
         let yes = |ok: bool| if ok { "met" } else { "**missed**" };
+        for wait in [Wait::Block, Wait::Spin] {
+            let paired = self.paired(wait);
+            if paired.iter().all(|x| x.len() < 2) {
+                continue;
+            }
+            let cells: Vec<String> = self
+                .sizes
+                .iter()
+                .zip(&paired)
+                .map(|(z, x)| {
+                    let med = if x.is_empty() { f64::NAN } else { x[x.len() / 2] };
+                    format!(
+                        "{} {med:.2}x [{:.2}-{:.2}]",
+                        z.label,
+                        x.first().copied().unwrap_or(f64::NAN),
+                        x.last().copied().unwrap_or(f64::NAN)
+                    )
+                })
+                .collect();
+            let _ = writeln!(
+                s,
+                "- paired, {}: fedaif / raw p50 of each round ({} rounds, measured back to back), median [min-max]: {}",
+                wait.name(),
+                paired.iter().map(Vec::len).max().unwrap_or(0),
+                cells.join(", ")
+            );
+        }
         for wait in [Wait::Block, Wait::Spin] {
             if self.hops.is_empty() {
                 break;

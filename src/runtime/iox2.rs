@@ -670,6 +670,8 @@ pub struct Iox2 {
     team: usize,
     /// Busy-poll budget of [`Transport::poll`] before it blocks on the doorbell.
     spin: Option<Duration>,
+    /// Spinning passes over the subscribers so far, across polls ([`TAP_POLL_EVERY`]).
+    passes: u32,
     /// This endpoint's own doorbell (index into `bells`), which it never rings.
     own_bell: Option<usize>,
     /// The subscriber port whose full buffer last made a publish fail.
@@ -832,6 +834,7 @@ impl Iox2 {
             bells,
             team,
             spin: None,
+            passes: 0,
             own_bell: match role {
                 Role::World => Some(0),
                 Role::Robot(i) => Some(1 + i),
@@ -882,7 +885,16 @@ impl Iox2 {
             .sum()
     }
 
-    fn drain(&mut self, on: &mut dyn FnMut(Topic, Origin, &[u8])) -> Result<usize, TransportError> {
+    /// Read the samples waiting on the endpoint's subscribers: every one, or with `once`
+    /// at most one per stream (a spinning pass, which comes back at once: it saves the
+    /// `receive` call that finds a stream empty again); with `taps` false, skip the taps'
+    /// block streams (see [`TAP_POLL_EVERY`]).
+    fn drain(
+        &mut self,
+        taps: bool,
+        once: bool,
+        on: &mut dyn FnMut(Topic, Origin, &[u8]),
+    ) -> Result<usize, TransportError> {
         let Self {
             subscribers,
             mirror,
@@ -891,12 +903,18 @@ impl Iox2 {
         } = self;
         let mut n = 0;
         for (stream, sub) in subscribers.iter() {
+            if !taps && matches!(stream, Stream::Blocks(Party::Tap(_))) {
+                continue;
+            }
             while let Some(sample) = sub.receive().map_err(io("receiving a sample"))? {
                 let id = sample.origin().value();
                 if *stream == Stream::Observe {
                     if let Some((origin, block)) = watching.take(sample.payload()) {
                         on(Topic::Blocks, origin, block);
                         n += 1;
+                        if once {
+                            break;
+                        }
                     }
                     continue;
                 }
@@ -905,6 +923,9 @@ impl Iox2 {
                     m.copy(*party, id, sample.payload());
                 }
                 n += 1;
+                if once {
+                    break;
+                }
             }
         }
         Ok(n)
@@ -1103,7 +1124,9 @@ impl Transport for Iox2 {
             let until = start.checked_add(spin).map_or(deadline, |u| u.min(deadline));
             let mut spins = 0u32;
             loop {
-                let n = self.drain(on)?;
+                let taps = self.passes % TAP_POLL_EVERY == 0;
+                self.passes = self.passes.wrapping_add(1);
+                let n = self.drain(taps, true, on)?;
                 if n > 0 {
                     return Ok(n);
                 }
@@ -1120,7 +1143,7 @@ impl Transport for Iox2 {
         loop {
             // Consume the doorbell first, then drain: a ring after the drain is not lost.
             self.listener.try_wait(|_| {}).map_err(io("reading the doorbell"))?;
-            let n = self.drain(on)?;
+            let n = self.drain(true, false, on)?;
             if n > 0 {
                 return Ok(n);
             }
@@ -1133,6 +1156,12 @@ impl Transport for Iox2 {
         }
     }
 }
+
+/// How often a spinning poll reads the taps' block streams: once every this many passes
+/// over the subscribers (and every pass of a blocking poll). Taps' blocks are refused
+/// anyway, and read in full when read; skipping their (normally empty) streams halves
+/// the `receive` calls of a spinning pass, which set the spinning hop's latency.
+pub const TAP_POLL_EVERY: u32 = 64;
 
 /// One block read from the observer stream by an [`Observer`].
 #[derive(Debug, Clone, PartialEq)]
@@ -1432,6 +1461,53 @@ mod tests {
     /// Every block arrives with its stream and its publisher's id: a robot's as
     /// `Origin::Robot` with the id that robot reports for its Hello, a tap's as
     /// `Origin::Observer`, and the world's as `Origin::World`.
+    #[test]
+    fn a_spinning_endpoint_reads_every_block_of_a_burst_and_of_a_tap() {
+        // A spinning pass reads one sample per stream and the taps' streams only every
+        // TAP_POLL_EVERY passes: nothing may be left behind for it.
+        for spin in [Duration::MAX, Duration::from_micros(50)] {
+            let run = format!("spinburst{}-{}", std::process::id(), spin.as_micros() % 1000);
+            let mut world = Iox2::open(&run, Role::World, 1).expect("the world opens");
+            let mut robot = Iox2::open(&run, Role::Robot(0), 1).expect("robot 0 opens");
+            let mut tap = Iox2::open(&run, Role::Tap(1), 1).expect("a tap opens");
+            robot.set_spin(Some(spin));
+            let send = |t: &mut Iox2, byte: u8| {
+                t.publish(Topic::Blocks, 8, &mut |b: &mut [u8]| {
+                    b.fill(byte);
+                    Ok(())
+                })
+                .expect("publish")
+            };
+            let mut got = Vec::new();
+            let mut polls = 0;
+            for burst in 0..3u8 {
+                for k in 0..4 {
+                    send(&mut tap, 10 + 10 * burst + k);
+                    send(&mut world, 100 + 10 * burst + k);
+                }
+                let want = 8 * (usize::from(burst) + 1);
+                let deadline = Instant::now() + Duration::from_secs(5);
+                while got.len() < want && Instant::now() < deadline {
+                    robot
+                        .poll_from(Duration::from_millis(20), &mut |_, origin, b| got.push((b[0], origin)))
+                        .expect("poll");
+                    polls += 1;
+                }
+            }
+            let mut bytes: Vec<u8> = got.iter().map(|g| g.0).collect();
+            bytes.sort_unstable();
+            let mut want: Vec<u8> = (0..3u8)
+                .flat_map(|b| (0..4).flat_map(move |k| [10 + 10 * b + k, 100 + 10 * b + k]))
+                .collect();
+            want.sort_unstable();
+            assert_eq!(bytes, want, "spin {spin:?}");
+            let from_tap = got.iter().filter(|g| matches!(g.1, Origin::Observer(1, _))).count();
+            assert_eq!(from_tap, 12, "spin {spin:?}");
+            // One sample per stream per spinning pass: a burst takes several polls.
+            assert!(polls >= 4 * 3, "{polls} polls");
+        }
+    }
+
     #[test]
     fn blocks_arrive_with_their_stream_and_publisher() {
         let run = format!("origin{}", std::process::id());
