@@ -763,6 +763,42 @@ fn a_stopped_robot_fails_a_strict_run_after_the_timeout_of_its_phase() {
 
 /// Results are never lost at the end of a run: `--json` into a path that cannot be
 /// written (under a regular file) is refused before any process starts, naming the path;
+/// A team too large for the machine's memory is refused before any process starts (the
+/// kernel would otherwise kill its robots one by one), naming the size and the memory; a
+/// small team with the same memory runs. The memory available is set by the test hook.
+#[test]
+fn a_team_too_large_for_the_memory_is_refused_before_it_starts() {
+    for cmd in ["team", "soak"] {
+        let run = format!("mem-{cmd}-{}", std::process::id());
+        let (out, took) = run_bounded(
+            Command::new(exe())
+                .args([cmd, "--run", &run, "--robots", "200"])
+                .env(fedaif::runtime::launcher::MEM_AVAILABLE_VAR, "2000"),
+            Duration::from_secs(20),
+            "a team too large",
+        );
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{cmd}: {err}");
+        assert!(
+            err.contains("--robots 200") && err.contains("2000 MB are available"),
+            "{cmd}: {err}"
+        );
+        assert!(took < Duration::from_secs(10), "{cmd}: refused after {took:?}");
+        assert!(
+            pids_with(&format!("--run {run}")).is_empty(),
+            "{cmd}: processes started"
+        );
+    }
+    let (out, _) = run_bounded(
+        Command::new(exe())
+            .args(["team", "--robots", "2", "--episodes", "1"])
+            .env(fedaif::runtime::launcher::MEM_AVAILABLE_VAR, "2000"),
+        Duration::from_secs(60),
+        "a small team",
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
 /// `--json` into a directory that does not exist yet creates it and writes the results.
 #[test]
 fn unwritable_outputs_are_refused_before_the_team_starts() {

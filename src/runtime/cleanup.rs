@@ -36,9 +36,10 @@ pub const SHM_DIR: &str = "/dev/shm";
 /// What a clean-up removed, and what it could not.
 #[derive(Debug, Default, Clone)]
 pub struct Cleaned {
-    /// Half-created files removed: shared memory, unfinished service files, and the
-    /// files of listeners whose process is gone.
+    /// Half-created files removed: shared memory and unfinished service files.
     pub half_created: usize,
+    /// Files of ports whose processes are gone (listeners, connections, data segments).
+    pub dead_ports: usize,
     /// Node entries without a monitor or details removed.
     pub orphan_nodes: usize,
     /// Dead nodes removed by iceoryx2 (with their ports and connections).
@@ -52,7 +53,7 @@ pub struct Cleaned {
 impl Cleaned {
     /// Anything removed at all.
     pub fn removed(&self) -> usize {
-        self.half_created + self.orphan_nodes + self.dead_nodes + self.orphan_services
+        self.half_created + self.dead_ports + self.orphan_nodes + self.dead_nodes + self.orphan_services
     }
 }
 
@@ -106,10 +107,11 @@ pub fn report(who: &str, outcome: &Outcome) {
         Outcome::Done(c) => {
             if c.removed() > 0 {
                 tracing::info!(
-                    "{who}: removed what earlier runs left: {} dead iceoryx2 node(s), {} half-removed node entries, {} half-created file(s), {} unused service(s)",
+                    "{who}: removed what earlier runs left: {} dead iceoryx2 node(s), {} half-removed node entries, {} half-created file(s), {} file(s) of dead ports, {} unused service(s)",
                     c.dead_nodes,
                     c.orphan_nodes,
                     c.half_created,
+                    c.dead_ports,
                     c.orphan_services
                 );
             }
@@ -147,8 +149,8 @@ pub fn clean_now() -> Cleaned {
     let services = Path::new(&root).join("services");
     remove_half_created_services(&services, &dead_tags, &mut c);
     remove_orphan_services(&services, &dead_tags, &mut c);
-    remove_dead_listeners(Path::new(&root), ".event", &mut c);
-    remove_dead_listeners(Path::new(SHM_DIR), ".event_mgmt", &mut c);
+    remove_dead_ports(Path::new(&root), &[".event"], &mut c);
+    remove_dead_ports(Path::new(SHM_DIR), &[".event_mgmt", ".connection", ".data"], &mut c);
     c
 }
 
@@ -237,17 +239,24 @@ fn remove_half_created_services(services: &Path, dead_tags: &std::collections::B
     }
 }
 
-/// Remove the files of event listeners whose process is gone (`fedaif_<listener id>.event`
-/// in iceoryx2's folder, `fedaif_<hash>_<listener id>.event_mgmt` in shared memory): a
-/// process killed while it created a listener leaves them where iceoryx2's clean-up of
-/// its node does not look.
-fn remove_dead_listeners(dir: &Path, suffix: &str, c: &mut Cleaned) {
+/// Remove the files of ports every process of which is gone, after iceoryx2's clean-up
+/// of dead nodes (which removes them when it can): event listeners'
+/// (`fedaif_<listener id>.event` in iceoryx2's folder, `fedaif_<hash>_<listener id>.event_mgmt`
+/// in shared memory), connections between two dead ports
+/// (`fedaif_<hash>_<publisher id>_<subscriber id>.connection`) and dead publishers' data
+/// segments (`fedaif_<hash>_<publisher id>.data`). A process killed while it created a
+/// port, or a clean-up cut short (a 256-robot team's takes longer than
+/// [`CLEANUP_LIMIT`], and its process may exit first), leaves them where nothing else
+/// looks: thousands of connections, hundreds of MB, after a team of 256. A live
+/// subscriber that later fails to connect to such a dead publisher reads on (see
+/// `Iox2::drain`).
+fn remove_dead_ports(dir: &Path, suffixes: &[&str], c: &mut Cleaned) {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return;
     };
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
-        if !is_ours(&name) || !name.ends_with(suffix) {
+        if !is_ours(&name) || !suffixes.iter().any(|s| name.ends_with(s)) {
             continue;
         }
         // A socket or a shared-memory file, never a folder.
@@ -259,7 +268,7 @@ fn remove_dead_listeners(dir: &Path, suffix: &str, c: &mut Cleaned) {
             continue;
         }
         match std::fs::remove_file(e.path()) {
-            Ok(()) => c.half_created += 1,
+            Ok(()) => c.dead_ports += 1,
             Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
             Err(err) => c.left.push((e.path(), err.to_string())),
         }
@@ -533,7 +542,7 @@ mod tests {
     }
 
     #[test]
-    fn listeners_of_dead_processes_are_removed() {
+    fn ports_of_dead_processes_are_removed() {
         let dir = std::env::temp_dir().join(format!("fedaif-cleanup-listeners-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
@@ -545,6 +554,12 @@ mod tests {
             (format!("fedaif_{live}.event"), false),
             (format!("fedaif_{hash}_{dead}.event_mgmt"), true),
             (format!("fedaif_{hash}_{live}.event_mgmt"), false),
+            (format!("fedaif_{hash}_{dead}_{dead}.connection"), true),
+            (format!("fedaif_{hash}_{dead}_{live}.connection"), false),
+            (format!("fedaif_{hash}_{live}_{dead}.connection"), false),
+            (format!("fedaif_{hash}_{dead}.data"), true),
+            (format!("fedaif_{hash}_{live}.data"), false),
+            (format!("fedaif_{hash}_{dead}.dynamic"), false),
             (format!("fedaif_{dead}.node_monitor"), false),
             (format!("other_{dead}.event"), false),
             ("fedaif_notanid.event".to_string(), false),
@@ -553,12 +568,12 @@ mod tests {
             std::fs::write(dir.join(name), b"").unwrap();
         }
         let mut c = Cleaned::default();
-        remove_dead_listeners(&dir, ".event", &mut c);
-        remove_dead_listeners(&dir, ".event_mgmt", &mut c);
+        remove_dead_ports(&dir, &[".event"], &mut c);
+        remove_dead_ports(&dir, &[".event_mgmt", ".connection", ".data"], &mut c);
         for (name, removed) in &files {
             assert_eq!(!dir.join(name).exists(), *removed, "{name}");
         }
-        assert_eq!(c.half_created, 2);
+        assert_eq!(c.dead_ports, 4);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

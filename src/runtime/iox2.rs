@@ -906,7 +906,19 @@ impl Iox2 {
             if !taps && matches!(stream, Stream::Blocks(Party::Tap(_))) {
                 continue;
             }
-            while let Some(sample) = sub.receive().map_err(io("receiving a sample"))? {
+            loop {
+                let sample = match sub.receive() {
+                    Ok(Some(sample)) => sample,
+                    Ok(None) => break,
+                    // A publisher this subscriber could not connect to (one of a process
+                    // that died, whose files are gone): iceoryx2 reports it once and
+                    // receives from the others on the next call.
+                    Err(iceoryx2::port::ReceiveError::ConnectionFailure(e)) => {
+                        tracing::debug!("{stream:?}: a publisher could not be connected ({e:?}); reading on");
+                        break;
+                    }
+                    Err(e) => return Err(io("receiving a sample")(e)),
+                };
                 let id = sample.origin().value();
                 if *stream == Stream::Observe {
                     if let Some((origin, block)) = watching.take(sample.payload()) {

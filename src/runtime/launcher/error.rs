@@ -19,6 +19,20 @@ pub enum LaunchError {
         /// What it must be.
         need: &'static str,
     },
+    /// A team too large for this machine's memory (iceoryx2 transport, one machine).
+    #[error(
+        "--robots {robots}: a team of {robots} robot processes and its world needs about {need_mb} MB of memory here (about {per_peer_kb} kB per teammate in every process, measured, plus the shared memory), and {available_mb} MB are available; start fewer robots, or spread the team over machines with --transport zenoh"
+    )]
+    Memory {
+        /// The team size asked for.
+        robots: usize,
+        /// The estimate, in MB.
+        need_mb: u64,
+        /// The per-teammate cost the estimate uses, in kB.
+        per_peer_kb: u64,
+        /// MemAvailable of /proc/meminfo, in MB.
+        available_mb: u64,
+    },
     /// A robot id outside the team.
     #[error("--id {id}: the team has robots 0 to {last}")]
     RobotId {

@@ -17,6 +17,7 @@ pub use args::{
 pub use error::{LaunchError, Result};
 pub use net::{ClockOffsets, Endpoint, TransportArgs, TransportName};
 pub use output::print_report;
+pub use spawn::{MEM_AVAILABLE_VAR, MEMORY_BASE_KB, MEMORY_PER_PEER_KB};
 pub use tap::{TapArgs, tap_main};
 
 use std::process::ExitCode;
@@ -393,6 +394,9 @@ pub fn team_main(args: &LaunchArgs) -> Result<ExitCode> {
             let a = self.0;
             a.team.net.check()?;
             let spec = a.team.spec::<T>()?;
+            if a.team.net.transport == net::TransportName::Iceoryx2 {
+                spawn::check_memory(spec.robots())?;
+            }
             a.faults.config(&spec, 0)?;
             let out = a.record.prepare(&a.out)?;
             launch(
@@ -435,6 +439,9 @@ pub fn soak_main(args: &SoakArgs) -> Result<ExitCode> {
         fn visit<T: Testbed>(self) -> Self::Out {
             self.1.net.check()?;
             let spec = self.1.spec::<T>()?;
+            if self.1.net.transport == net::TransportName::Iceoryx2 {
+                spawn::check_memory(spec.robots())?;
+            }
             self.0.faults.config(&spec, 0)?;
             let out = self.0.record.prepare(&self.0.out)?;
             launch(

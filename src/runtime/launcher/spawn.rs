@@ -55,6 +55,51 @@ fn stop_all(parties: &mut [Party], grace: Duration) {
     }
 }
 
+/// Memory every robot or world process of an iceoryx2 team takes per process of the
+/// team, besides the shared memory: iceoryx2's ports and connections to every teammate.
+/// Measured (anonymous resident memory of a robot, RockSample, 2026-12-21): 18, 33 and
+/// 64 MB at 32, 64 and 128 robots, about 0.5 MB per teammate: with [`MEMORY_BASE_KB`]
+/// the estimate is 7-14% above those.
+pub const MEMORY_PER_PEER_KB: u64 = 500;
+
+/// Memory of a process apart from its teammates (the executable, the testbed, buffers).
+pub const MEMORY_BASE_KB: u64 = 4_000;
+
+/// Test hook: the memory to assume available, in MB, instead of /proc/meminfo's.
+pub const MEM_AVAILABLE_VAR: &str = "FEDAIF_TEST_MEM_AVAILABLE_MB";
+
+/// Refuse, before anything starts, a team of `robots` processes over iceoryx2 that would
+/// not fit in this machine's available memory: the kernel would kill its processes one
+/// by one (a team of 256 needs about 39 GB). Silent when the memory cannot be read.
+pub(super) fn check_memory(robots: usize) -> Result<()> {
+    let available_kb = match std::env::var(MEM_AVAILABLE_VAR)
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok())
+    {
+        Some(mb) => Some(mb * 1000),
+        None => std::fs::read_to_string("/proc/meminfo").ok().and_then(|m| {
+            m.lines()
+                .find_map(|l| l.strip_prefix("MemAvailable:"))
+                .and_then(|v| v.split_whitespace().next()?.parse::<u64>().ok())
+        }),
+    };
+    let Some(available_kb) = available_kb else {
+        return Ok(());
+    };
+    let processes = robots as u64 + 1;
+    let shared_kb = super::super::iox2::Sizing::team(robots).footprint() / 1000;
+    let need_kb = processes * (MEMORY_BASE_KB + MEMORY_PER_PEER_KB * processes) + shared_kb;
+    if need_kb > available_kb {
+        return Err(LaunchError::Memory {
+            robots,
+            need_mb: need_kb / 1000,
+            per_peer_kb: MEMORY_PER_PEER_KB,
+            available_mb: available_kb / 1000,
+        });
+    }
+    Ok(())
+}
+
 /// A soak run's schedule.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct SoakPlan {

@@ -259,7 +259,9 @@ impl<T: Testbed> Robot<'_, T> {
                 next_hello = Instant::now() + every;
                 every = (every * 2).min(HELLO_LAST);
             }
-            let wait = next_hello.saturating_duration_since(Instant::now()).max(Duration::from_millis(1));
+            let wait = next_hello
+                .saturating_duration_since(Instant::now())
+                .max(Duration::from_millis(1));
             let inbox = &mut self.inbox;
             t.poll_from(wait, &mut |tp, o, b| inbox.take(tp, o, b))?;
             let received_ns = monotonic_ns();
