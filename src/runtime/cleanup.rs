@@ -452,6 +452,19 @@ fn remove_orphan_services(services: &Path, dead_tags: &std::collections::BTreeSe
 mod tests {
     use super::*;
 
+    /// A fresh, empty scratch folder of this test process.
+    fn scratch(what: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("fedaif-cleanup-{what}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    /// A port or node id of pid 0, which is never alive, and one of this process.
+    fn dead_and_live() -> (u128, u128) {
+        (5u128 << 96, (u128::from(std::process::id()) << 64) | 1)
+    }
+
     #[test]
     fn ids_carry_the_pid_in_bits_64_to_95() {
         // A port id of pid 3036 as it appears in a connection file's name.
@@ -468,12 +481,8 @@ mod tests {
     #[test]
     fn only_write_only_files_of_fedaif_are_removed() {
         use std::os::unix::fs::PermissionsExt;
-        let dir = std::env::temp_dir().join(format!("fedaif-cleanup-unit-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        // pid 0 is never alive: the owner of this port id is gone.
-        let dead = 5u128 << 96;
-        let live = (u128::from(std::process::id()) << 64) | 1;
+        let dir = scratch("unit");
+        let (dead, live) = dead_and_live();
         let files = [
             (format!("fedaif_aa_{dead}_{live}.connection"), 0o200, true),
             (format!("fedaif_aa_{live}_{live}.connection"), 0o200, false),
@@ -503,12 +512,10 @@ mod tests {
 
     #[test]
     fn unfinished_services_go_when_a_dead_node_was_making_them_or_when_old() {
-        let dir = std::env::temp_dir().join(format!("fedaif-cleanup-services-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        let dir = scratch("services");
         let nodes = dir.join("nodes");
         let services = dir.join("services");
-        let dead = 5u128 << 96;
-        let live = (u128::from(std::process::id()) << 64) | 1;
+        let (dead, live) = dead_and_live();
         for (id, tag) in [(dead, "aaa"), (dead, "eee"), (live, "bbb")] {
             std::fs::create_dir_all(nodes.join(id.to_string())).unwrap();
             std::fs::write(
@@ -543,11 +550,8 @@ mod tests {
 
     #[test]
     fn ports_of_dead_processes_are_removed() {
-        let dir = std::env::temp_dir().join(format!("fedaif-cleanup-listeners-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        let dead = 5u128 << 96;
-        let live = (u128::from(std::process::id()) << 64) | 1;
+        let dir = scratch("ports");
+        let (dead, live) = dead_and_live();
         let hash = "b9fc73e5c1f646968758453273c6c65cb372831b";
         let files = [
             (format!("fedaif_{dead}.event"), true),
