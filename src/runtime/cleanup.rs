@@ -1,7 +1,8 @@
 //! Clean-up of what earlier fedaif runs left in iceoryx2's folders, bounded in time and
 //! interruptible: half-created shared-memory files, node entries without a monitor, dead
-//! nodes, unfinished services and services no live node uses, and the files of event
-//! listeners whose process died while it made them. Only names with fedaif's prefix are
+//! nodes, unfinished services and services no live node uses, and the files of ports
+//! whose processes are all gone (listeners, connections, data segments) that iceoryx2's
+//! clean-up of dead nodes did not remove. Only names with fedaif's prefix are
 //! touched, and nothing of a live process: a file or node entry is stale when the process
 //! its name carries is gone, a half-created file also when it has stayed so for
 //! [`STALE_AGE`], and a service when no node uses it (or it was never finished) and it is
@@ -55,7 +56,26 @@ impl Cleaned {
     pub fn removed(&self) -> usize {
         self.half_created + self.dead_ports + self.orphan_nodes + self.dead_nodes + self.orphan_services
     }
+
+    /// Whether `result`, a removal of `path`, removed it: a path already gone was not,
+    /// and any other failure is recorded in [`Cleaned::left`].
+    fn gone(&mut self, path: &Path, result: std::io::Result<()>) -> bool {
+        match result {
+            Ok(()) => true,
+            Err(err) if err.kind() == std::io::ErrorKind::NotFound => false,
+            Err(err) => {
+                self.left.push((path.to_path_buf(), err.to_string()));
+                false
+            }
+        }
+    }
 }
+
+/// [`PREFIX`] as text.
+const PREFIX_STR: &str = match std::str::from_utf8(PREFIX) {
+    Ok(p) => p,
+    Err(_) => panic!("the iceoryx2 file prefix is ASCII"),
+};
 
 /// How a bounded clean-up ended.
 #[derive(Debug)]
@@ -175,7 +195,6 @@ fn services_of_dead_nodes(nodes: &Path) -> std::collections::BTreeSet<String> {
 }
 
 fn dead_tags_now(nodes: &Path) -> std::collections::BTreeSet<String> {
-    let prefix = String::from_utf8_lossy(PREFIX).into_owned();
     let mut tags = std::collections::BTreeSet::new();
     let Ok(entries) = std::fs::read_dir(nodes) else {
         return tags;
@@ -193,7 +212,7 @@ fn dead_tags_now(nodes: &Path) -> std::collections::BTreeSet<String> {
         };
         for f in files.flatten() {
             let f = f.file_name().to_string_lossy().into_owned();
-            if let Some(hash) = f.strip_prefix(&prefix).and_then(|r| r.strip_suffix(".service_tag")) {
+            if let Some(hash) = f.strip_prefix(PREFIX_STR).and_then(|r| r.strip_suffix(".service_tag")) {
                 tags.insert(hash.to_string());
             }
         }
@@ -201,14 +220,11 @@ fn dead_tags_now(nodes: &Path) -> std::collections::BTreeSet<String> {
     tags
 }
 
-/// Whether a service no node uses is abandoned: older than [`STALE_AGE`], or than
-/// [`DEAD_CREATOR_AGE`] when a dead node had its tag.
-fn abandoned(services: &Path, hash: &str, dead_tags: &std::collections::BTreeSet<String>) -> bool {
-    let file = services.join(format!("{}{hash}.service", String::from_utf8_lossy(PREFIX)));
-    std::fs::metadata(file).is_ok_and(|m| {
-        let a = age(&m);
-        a >= STALE_AGE || (a >= DEAD_CREATOR_AGE && dead_tags.contains(hash))
-    })
+/// Whether a service no node uses, whose static file `meta` describes, is abandoned:
+/// older than [`STALE_AGE`], or than [`DEAD_CREATOR_AGE`] when a dead node had its tag.
+fn abandoned(meta: &std::fs::Metadata, hash: &str, dead_tags: &std::collections::BTreeSet<String>) -> bool {
+    let a = age(meta);
+    a >= STALE_AGE || (a >= DEAD_CREATOR_AGE && dead_tags.contains(hash))
 }
 
 /// Remove fedaif's static service files that were never finished (still writable: iceoryx2
@@ -216,26 +232,22 @@ fn abandoned(services: &Path, hash: &str, dead_tags: &std::collections::BTreeSet
 /// else of such a service exists yet, and iceoryx2 would make everyone who opens it wait.
 fn remove_half_created_services(services: &Path, dead_tags: &std::collections::BTreeSet<String>, c: &mut Cleaned) {
     use std::os::unix::fs::PermissionsExt;
-    let prefix = String::from_utf8_lossy(PREFIX).into_owned();
     let Ok(entries) = std::fs::read_dir(services) else {
         return;
     };
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
-        let Some(hash) = name.strip_prefix(&prefix).and_then(|r| r.strip_suffix(".service")) else {
+        let Some(hash) = name.strip_prefix(PREFIX_STR).and_then(|r| r.strip_suffix(".service")) else {
             continue;
         };
         let Ok(meta) = e.metadata() else {
             continue;
         };
-        if !meta.is_file() || meta.permissions().mode() & 0o200 == 0 || !abandoned(services, hash, dead_tags) {
+        if !meta.is_file() || meta.permissions().mode() & 0o200 == 0 || !abandoned(&meta, hash, dead_tags) {
             continue;
         }
-        match std::fs::remove_file(e.path()) {
-            Ok(()) => c.half_created += 1,
-            Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
-            Err(err) => c.left.push((e.path(), err.to_string())),
-        }
+        let path = e.path();
+        c.half_created += usize::from(c.gone(&path, std::fs::remove_file(&path)));
     }
 }
 
@@ -267,11 +279,8 @@ fn remove_dead_ports(dir: &Path, suffixes: &[&str], c: &mut Cleaned) {
         if ids.peek().is_none() || ids.any(|id| alive(pid_of(id))) {
             continue;
         }
-        match std::fs::remove_file(e.path()) {
-            Ok(()) => c.dead_ports += 1,
-            Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
-            Err(err) => c.left.push((e.path(), err.to_string())),
-        }
+        let path = e.path();
+        c.dead_ports += usize::from(c.gone(&path, std::fs::remove_file(&path)));
     }
 }
 
@@ -333,11 +342,8 @@ fn remove_half_created(dir: &Path, c: &mut Cleaned) {
         let port_file = name.ends_with(".connection") || name.ends_with(".data");
         let dead_owner = port_file && ids_in(&name).any(|id| !alive(pid_of(id)));
         if dead_owner || age(&meta) >= STALE_AGE {
-            match std::fs::remove_file(e.path()) {
-                Ok(()) => c.half_created += 1,
-                Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
-                Err(err) => c.left.push((e.path(), err.to_string())),
-            }
+            let path = e.path();
+            c.half_created += usize::from(c.gone(&path, std::fs::remove_file(&path)));
         }
     }
 }
@@ -354,13 +360,12 @@ fn remove_orphan_nodes(nodes: &Path, all: bool, c: &mut Cleaned) {
     let Ok(entries) = std::fs::read_dir(nodes) else {
         return;
     };
-    let prefix = String::from_utf8_lossy(PREFIX).into_owned();
     // Node ids: entry folders `<id>`, and monitors `fedaif_<id>.node_monitor*`.
     let mut ids = std::collections::BTreeSet::new();
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
         let id = name
-            .strip_prefix(&prefix)
+            .strip_prefix(PREFIX_STR)
             .and_then(|r| r.split('.').next())
             .unwrap_or(&name)
             .to_string();
@@ -373,8 +378,8 @@ fn remove_orphan_nodes(nodes: &Path, all: bool, c: &mut Cleaned) {
             continue;
         }
         let dir = nodes.join(&name);
-        let monitor = nodes.join(format!("{prefix}{name}.node_monitor"));
-        if !all && monitor.exists() && dir.join(format!("{prefix}node.details")).exists() {
+        let monitor = nodes.join(format!("{PREFIX_STR}{name}.node_monitor"));
+        if !all && monitor.exists() && dir.join(format!("{PREFIX_STR}node.details")).exists() {
             continue; // a dead node iceoryx2 cleans
         }
         let files: Vec<String> = std::fs::read_dir(&dir)
@@ -387,19 +392,10 @@ fn remove_orphan_nodes(nodes: &Path, all: bool, c: &mut Cleaned) {
         if !files.iter().all(|f| is_ours(f)) {
             continue; // another program's node (other prefix)
         }
-        let mut removed = false;
-        match std::fs::remove_dir_all(&dir) {
-            Ok(()) => removed = true,
-            Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
-            Err(err) => c.left.push((dir, err.to_string())),
-        }
+        let mut removed = c.gone(&dir, std::fs::remove_dir_all(&dir));
         for suffix in ["node_monitor", "node_monitor_owner_lock", "node_monitor_context"] {
-            let f = nodes.join(format!("{prefix}{name}.{suffix}"));
-            match std::fs::remove_file(&f) {
-                Ok(()) => removed = true,
-                Err(err) if err.kind() == std::io::ErrorKind::NotFound => {}
-                Err(err) => c.left.push((f, err.to_string())),
-            }
+            let f = nodes.join(format!("{PREFIX_STR}{name}.{suffix}"));
+            removed |= c.gone(&f, std::fs::remove_file(&f));
         }
         c.orphan_nodes += usize::from(removed);
     }
@@ -411,8 +407,10 @@ fn remove_orphan_services(services: &Path, dead_tags: &std::collections::BTreeSe
     let cfg = config();
     let mut orphans = Vec::new();
     let listed = ipc::Service::list(&cfg, |s| {
+        let hash = s.static_details.service_hash().to_string();
         if s.dynamic_details.as_ref().is_none_or(|d| d.nodes.is_empty())
-            && abandoned(services, &s.static_details.service_hash().to_string(), dead_tags)
+            && std::fs::metadata(services.join(format!("{PREFIX_STR}{hash}.service")))
+                .is_ok_and(|m| abandoned(&m, &hash, dead_tags))
         {
             use iceoryx2::service::messaging_pattern::MessagingPattern as P;
             use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as S;

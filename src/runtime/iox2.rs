@@ -670,7 +670,8 @@ pub struct Iox2 {
     team: usize,
     /// Busy-poll budget of [`Transport::poll`] before it blocks on the doorbell.
     spin: Option<Duration>,
-    /// Spinning passes over the subscribers so far, across polls ([`TAP_POLL_EVERY`]).
+    /// Spinning passes over the subscribers so far, across polls: they set when the taps'
+    /// streams are read ([`TAP_POLL_EVERY`]) and when a spinning poll checks for signals.
     passes: u32,
     /// This endpoint's own doorbell (index into `bells`), which it never rings.
     own_bell: Option<usize>,
@@ -921,18 +922,15 @@ impl Iox2 {
                 };
                 let id = sample.origin().value();
                 if *stream == Stream::Observe {
-                    if let Some((origin, block)) = watching.take(sample.payload()) {
-                        on(Topic::Blocks, origin, block);
-                        n += 1;
-                        if once {
-                            break;
-                        }
+                    let Some((origin, block)) = watching.take(sample.payload()) else {
+                        continue;
+                    };
+                    on(Topic::Blocks, origin, block);
+                } else {
+                    on(stream.topic(), stream.origin(id), sample.payload());
+                    if let (Some(m), Stream::Blocks(party)) = (mirror.as_mut(), stream) {
+                        m.copy(*party, id, sample.payload());
                     }
-                    continue;
-                }
-                on(stream.topic(), stream.origin(id), sample.payload());
-                if let (Some(m), Stream::Blocks(party)) = (mirror.as_mut(), stream) {
-                    m.copy(*party, id, sample.payload());
                 }
                 n += 1;
                 if once {
@@ -1134,7 +1132,6 @@ impl Transport for Iox2 {
             // Busy-poll without touching the doorbell: a ring left pending costs at most
             // one spurious wake-up of the blocking loop below, which consumes it first.
             let until = start.checked_add(spin).map_or(deadline, |u| u.min(deadline));
-            let mut spins = 0u32;
             loop {
                 let taps = self.passes % TAP_POLL_EVERY == 0;
                 self.passes = self.passes.wrapping_add(1);
@@ -1145,8 +1142,7 @@ impl Transport for Iox2 {
                 if Instant::now() >= until {
                     break;
                 }
-                spins = spins.wrapping_add(1);
-                if spins % 1024 == 0 {
+                if self.passes % 1024 == 0 {
                     self.check_signal()?;
                 }
                 std::hint::spin_loop();
@@ -1470,13 +1466,10 @@ mod tests {
         );
     }
 
-    /// Every block arrives with its stream and its publisher's id: a robot's as
-    /// `Origin::Robot` with the id that robot reports for its Hello, a tap's as
-    /// `Origin::Observer`, and the world's as `Origin::World`.
+    /// A spinning pass reads one sample per stream and the taps' streams only every
+    /// [`TAP_POLL_EVERY`] passes: nothing may be left behind for it.
     #[test]
     fn a_spinning_endpoint_reads_every_block_of_a_burst_and_of_a_tap() {
-        // A spinning pass reads one sample per stream and the taps' streams only every
-        // TAP_POLL_EVERY passes: nothing may be left behind for it.
         for spin in [Duration::MAX, Duration::from_micros(50)] {
             let run = format!("spinburst{}-{}", std::process::id(), spin.as_micros() % 1000);
             let mut world = Iox2::open(&run, Role::World, 1).expect("the world opens");
@@ -1520,6 +1513,9 @@ mod tests {
         }
     }
 
+    /// Every block arrives with its stream and its publisher's id: a robot's as
+    /// `Origin::Robot` with the id that robot reports for its Hello, a tap's as
+    /// `Origin::Observer`, and the world's as `Origin::World`.
     #[test]
     fn blocks_arrive_with_their_stream_and_publisher() {
         let run = format!("origin{}", std::process::id());

@@ -394,9 +394,7 @@ pub fn team_main(args: &LaunchArgs) -> Result<ExitCode> {
             let a = self.0;
             a.team.net.check()?;
             let spec = a.team.spec::<T>()?;
-            if a.team.net.transport == net::TransportName::Iceoryx2 {
-                spawn::check_memory(spec.robots())?;
-            }
+            spawn::check_memory(&a.team.net, spec.robots())?;
             a.faults.config(&spec, 0)?;
             let out = a.record.prepare(&a.out)?;
             launch(
@@ -439,9 +437,7 @@ pub fn soak_main(args: &SoakArgs) -> Result<ExitCode> {
         fn visit<T: Testbed>(self) -> Self::Out {
             self.1.net.check()?;
             let spec = self.1.spec::<T>()?;
-            if self.1.net.transport == net::TransportName::Iceoryx2 {
-                spawn::check_memory(spec.robots())?;
-            }
+            spawn::check_memory(&self.1.net, spec.robots())?;
             self.0.faults.config(&spec, 0)?;
             let out = self.0.record.prepare(&self.0.out)?;
             launch(

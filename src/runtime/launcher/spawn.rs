@@ -68,10 +68,14 @@ pub const MEMORY_BASE_KB: u64 = 4_000;
 /// Test hook: the memory to assume available, in MB, instead of /proc/meminfo's.
 pub const MEM_AVAILABLE_VAR: &str = "FEDAIF_TEST_MEM_AVAILABLE_MB";
 
-/// Refuse, before anything starts, a team of `robots` processes over iceoryx2 that would
-/// not fit in this machine's available memory: the kernel would kill its processes one
-/// by one (a team of 256 needs about 39 GB). Silent when the memory cannot be read.
-pub(super) fn check_memory(robots: usize) -> Result<()> {
+/// Refuse, before anything starts, a team of `robots` processes over iceoryx2 (as `net`
+/// says) that would not fit in this machine's available memory: the kernel would kill
+/// its processes one by one (a team of 256 needs about 37 GB). Silent over Zenoh and when
+/// the memory cannot be read.
+pub(super) fn check_memory(net: &super::TransportArgs, robots: usize) -> Result<()> {
+    if net.transport != super::TransportName::Iceoryx2 {
+        return Ok(());
+    }
     let available_kb = match std::env::var(MEM_AVAILABLE_VAR)
         .ok()
         .and_then(|v| v.parse::<u64>().ok())
